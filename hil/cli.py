@@ -151,6 +151,7 @@ def _run_parser(sub) -> None:
     p.add_argument("scenario", type=Path)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario override (repeatable)")
     p.add_argument("--out", type=Path, default=None, help="run directory (default runs/<name>-<time>)")
+    p.add_argument("--gui", action="store_true", help="watch a SUMO world in sumo-gui (TraCI; needs a display)")
     p.set_defaults(func=run_testbed)
 
 
@@ -162,8 +163,17 @@ def run_testbed(args) -> int:
     from hil.launcher import launch
     from hil.scenario import ScenarioError, load
 
+    import os
+
+    if args.gui:
+        if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            print("hil run: --gui needs a display (DISPLAY is not set)", file=sys.stderr)
+            return 2
+        args.set = [*args.set, "world.gui=true"]
     try:
         scenario = load(args.scenario, args.set)
+        if args.gui and scenario.world.kind != "sumo":
+            raise ScenarioError("--gui: the scenario has no SUMO world (world.kind)")
     except ScenarioError as error:
         print(f"hil run: {error}", file=sys.stderr)
         return 2
@@ -192,6 +202,47 @@ def _process_parser(sub) -> None:
     p.set_defaults(func=None, entry="node")
     p = sub.add_parser("emulator", help="run the channel emulator process by hand", add_help=False)
     p.set_defaults(func=None, entry="emulator")
+    p = sub.add_parser("bridge", help="run the SUMO / kinematic-world bridge process by hand", add_help=False)
+    p.set_defaults(func=None, entry="bridge")
+
+
+DEFAULT_BRIDGE_STATE = "tcp://127.0.0.1:5570"
+DEFAULT_BRIDGE_COMMAND = "tcp://127.0.0.1:5571"
+
+
+def add_bridge_arguments(parser: argparse.ArgumentParser) -> None:
+    """The bridge's two addresses, the same flags on every process that talks to it."""
+    parser.add_argument("--bridge-state", default=DEFAULT_BRIDGE_STATE, help="the bridge's state PUB address")
+    parser.add_argument("--bridge-command", default=DEFAULT_BRIDGE_COMMAND, help="the bridge's command ROUTER address")
+
+
+def bridge_main(argv: list[str]) -> int:
+    """`hil bridge SCENARIO [--set k=v ...] [--out DIR] [--bridge-state A] [--bridge-command B] [--no-emulator]`."""
+    from hil.scenario import ScenarioError, load
+    from sumo_bridge.bridge import BridgeSettings, run_bridge
+
+    parser = argparse.ArgumentParser(prog="hil bridge", description="Run the bridge: SUMO or the kinematic world.")
+    parser.add_argument("scenario", type=Path)
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario override")
+    parser.add_argument("--out", type=Path, default=None, help="results directory (default out/<scenario name>)")
+    add_bridge_arguments(parser)
+    parser.add_argument("--no-emulator", action="store_true", help="do not wait for an emulator (vehicles only)")
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:
+        return 2 if exc.code else 0
+    try:
+        scenario = load(args.scenario, args.set)
+        if scenario.world.kind == "none":
+            raise ScenarioError("world.kind: the scenario has no world for a bridge to run ('sumo' or 'kinematics')")
+    except ScenarioError as error:
+        print(f"hil bridge: error: {error}", file=sys.stderr)
+        return 2
+    settings = BridgeSettings(duration_ms=scenario.run.duration_ms, state_address=args.bridge_state,
+                              command_address=args.bridge_command, mode=scenario.run.mode,
+                              peer_timeout_s=scenario.run.peer_timeout_s,
+                              trajectory_every_ms=scenario.world.trajectory_every_ms, emulator=not args.no_emulator)
+    return run_bridge(scenario.world_spec(), settings, args.out or Path("out") / scenario.name)
 
 
 def node_main(argv: list[str]) -> int:
@@ -211,9 +262,11 @@ def node_main(argv: list[str]) -> int:
     parser.add_argument("--raw-rx", default=None, help="raw: REP address (e.g. GNU Radio's REP Sink) to pull RX from")
     parser.add_argument("--out", type=Path, default=Path("."), help="directory for the event log")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario override")
+    add_bridge_arguments(parser)
     args = parser.parse_args(argv)
     try:
-        config = load(args.scenario, args.set).node_config(args.id)
+        scenario = load(args.scenario, args.set)
+        config = scenario.node_config(args.id)
     except ScenarioError as error:
         print(f"hil node: {error}", file=sys.stderr)
         return 2
@@ -234,7 +287,12 @@ def node_main(argv: list[str]) -> int:
     except (ValueError, OSError) as error:
         print(f"hil node: {error}", file=sys.stderr)
         return 2
-    return run_node(config, front, args.out)
+    bridge = None
+    if scenario.world.kind != "none":
+        from sumo_bridge.protocol import BridgePeer
+
+        bridge = BridgePeer(args.bridge_state, args.bridge_command, f"node-{config.node_id}".encode())
+    return run_node(config, front, args.out, bridge)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -246,6 +304,8 @@ def main(argv: list[str] | None = None) -> int:
         from hil.emulator import emulator_main
 
         return emulator_main(argv[1:])
+    if argv and argv[0] == "bridge":
+        return bridge_main(argv[1:])
     parser = argparse.ArgumentParser(prog="hil", description="Predictive wireless HIL testbed over LTE-V2X sidelink.")
     sub = parser.add_subparsers(dest="command", required=True)
     _link_parser(sub)

@@ -482,6 +482,7 @@ class _EmulatorProcess:
         self._occupancy_file = None
         self._occupancy = None
         self._rows = 0
+        self.bridge = None  # sumo_bridge.protocol.BridgePeer: positions from the bridge, not constant velocity
 
     # -- logging ------------------------------------------------------------------------------------
     @staticmethod
@@ -509,6 +510,9 @@ class _EmulatorProcess:
         print(f"listening {self.endpoint}", flush=True)
 
     def close(self) -> None:
+        if self.bridge is not None:
+            self.bridge.close()
+            self.bridge = None
         if self.socket is not None:
             self.socket.close(0)
             self.socket = None
@@ -570,6 +574,28 @@ class _EmulatorProcess:
             return
         pending.discard(node)
         got[node] = None if samples is None else (samples, header.tx_power_dbm)
+
+    def _bridge_handshake(self) -> None:
+        from sumo_bridge.protocol import BridgeEnded, BridgeTimeout, ProtocolError
+
+        try:
+            self.bridge.handshake(max(STARTUP_TIMEOUT_S, self.scenario.run.peer_timeout_s))
+        except (BridgeTimeout, BridgeEnded, ProtocolError) as exc:
+            raise _Stop(EXIT_PEER_TIMEOUT, "bridge_failed", f"bridge: {exc}") from None
+
+    def _bridge_state(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Positions and velocities at subframe k (scenario order) from the bridge's state_k. Every
+        vehicle has sent TX_k, so state_k is already out."""
+        from sumo_bridge.protocol import BridgeEnded, BridgeTimeout, ProtocolError
+
+        try:
+            state = self.bridge.state(k, self.scenario.run.peer_timeout_s)
+        except (BridgeTimeout, BridgeEnded, ProtocolError) as exc:
+            raise _Stop(EXIT_PEER_TIMEOUT, "bridge_failed", f"bridge at subframe {k}: {exc}") from None
+        if state.ids.tolist() != list(self.ids):
+            raise _Stop(EXIT_PEER_TIMEOUT, "bridge_failed",
+                        f"bridge state {k}: field 'ids' is {state.ids.tolist()}, the scenario has {list(self.ids)}")
+        return state.position_m, state.velocity_mps
 
     @staticmethod
     def _silence(node: int, pending: set[int], got: dict) -> None:
@@ -638,6 +664,8 @@ class _EmulatorProcess:
         paced = run.mode == "paced"
         velocities = np.array([v.velocity_mps for v in self.scenario.vehicles], float)
         start_positions = np.array([v.position_m for v in self.scenario.vehicles], float)
+        if self.bridge is not None:
+            self._bridge_handshake()
         for k in range(run.duration_ms):
             self._check_stop()
             got = self._collect(k)
@@ -646,7 +674,10 @@ class _EmulatorProcess:
             if paced and self.t0 is None:
                 self.t0 = time.monotonic()
             transmissions = {node: entry for node, entry in got.items() if entry is not None}
-            positions = start_positions + velocities * (k * 1e-3)  # position_at, vectorised
+            if self.bridge is None:
+                positions = start_positions + velocities * (k * 1e-3)  # position_at, vectorised
+            else:
+                positions, velocities = self._bridge_state(k)
             t_start = time.perf_counter()
             receptions = self.core.step(k, transmissions, positions, velocities)
             cost = (time.perf_counter() - t_start) * 1e6
@@ -724,7 +755,7 @@ class _EmulatorProcess:
 
 
 def run_emulator(scenario: Scenario, address: str = DEFAULT_ADDRESS, out_dir: str | Path = "out",
-                 stop_event: threading.Event | None = None) -> int:
+                 stop_event: threading.Event | None = None, bridge: tuple[str, str] | None = None) -> int:
     """Run the channel emulator process loop for `scenario` on a ZMQ ROUTER at `address`; the exit code.
 
     See the module docstring for the protocol, the rules, the files written to out_dir and the codes.
@@ -741,6 +772,10 @@ def run_emulator(scenario: Scenario, address: str = DEFAULT_ADDRESS, out_dir: st
         print("done 0", flush=True)
         return EXIT_BAD_SCENARIO
     proc = _EmulatorProcess(scenario, core, out, stop_event)
+    if bridge is not None:
+        from sumo_bridge.protocol import BridgePeer
+
+        proc.bridge = BridgePeer(*bridge, b"emulator")
 
     previous = {}
     if threading.current_thread() is threading.main_thread():
@@ -780,6 +815,9 @@ def emulator_main(argv: list[str]) -> int:
                         help="override a scenario key (repeatable), e.g. --set run.duration_ms=500")
     parser.add_argument("--address", default=DEFAULT_ADDRESS, help=f"ZMQ endpoint to bind (default {DEFAULT_ADDRESS})")
     parser.add_argument("--out", type=Path, default=None, help="results directory (default out/<scenario name>)")
+    from hil.cli import add_bridge_arguments
+
+    add_bridge_arguments(parser)
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:
@@ -790,4 +828,5 @@ def emulator_main(argv: list[str]) -> int:
         print(f"hil emulator: error: {exc}", file=sys.stderr)
         return EXIT_BAD_SCENARIO
     out = args.out if args.out is not None else Path("out") / scenario.name
-    return run_emulator(scenario, args.address, out)
+    bridge = (args.bridge_state, args.bridge_command) if scenario.world.kind != "none" else None
+    return run_emulator(scenario, args.address, out, bridge=bridge)

@@ -1,6 +1,7 @@
 """`hil run`: spawn the channel emulator and every vehicle as separate OS processes, supervise them,
 show progress, and write the run directory (resolved scenario, per-vehicle event logs, occupancy,
-metrics.json, plots).
+metrics.json, plots), and, when the scenario has a world, the bridge (SUMO or the kinematic world:
+trajectory.csv, bridge.json).
 
 Processes start each other by command line (`python -m hil.cli emulator|node ...`), each loading the
 same scenario file with the same overrides. If any process fails, or the user presses Ctrl-C, every
@@ -78,7 +79,15 @@ def launch(scenario_path: Path, overrides: list[str], scenario: Scenario, run_di
     (run_dir / "scenario.json").write_text(json.dumps(scenario.to_dict(), indent=2))
     address = free_tcp_address()
     common = [str(scenario_path), *[f"--set={o}" for o in overrides], "--out", str(run_dir)]
-    processes = {"emulator": _spawn(["emulator", *common, "--address", address], run_dir / "emulator.log", True)}
+    processes = {}
+    if scenario.world.kind != "none":  # the bridge first: it builds the road and starts SUMO
+        state_address = free_tcp_address()
+        command_address = free_tcp_address()
+        while command_address == state_address:
+            command_address = free_tcp_address()
+        common += ["--bridge-state", state_address, "--bridge-command", command_address]
+        processes["bridge"] = _spawn(["bridge", *common], run_dir / "bridge.log")
+    processes["emulator"] = _spawn(["emulator", *common, "--address", address], run_dir / "emulator.log", True)
     for v in scenario.vehicles:
         processes[f"vehicle {v.id}"] = _spawn(["node", *common, "--id", str(v.id), "--emulator", address],
                                               run_dir / f"vehicle-{v.id}.log")

@@ -24,13 +24,35 @@ def _read_log(path: Path) -> list[dict]:
         return list(csv.DictReader(handle))
 
 
+def _position_lookup(scenario, run_dir: Path):
+    """position(vehicle, k) -> (3,) array: from the bridge's trajectory.csv when a world moved the
+    vehicles (the latest row at or before k), else the scenario's constant velocity."""
+    vehicles = {v.id: v for v in scenario.vehicles}
+    path = run_dir / "trajectory.csv"
+    if scenario.world.kind == "none" or not path.exists():
+        return lambda vehicle, k: np.array(vehicles[vehicle].position_at(k))
+    rows = defaultdict(list)
+    for row in _read_log(path):
+        rows[int(row["vehicle"])].append((int(row["k"]), float(row["x_m"]), float(row["y_m"]), float(row["z_m"])))
+    tables = {v: np.array(r) for v, r in rows.items()}
+
+    def position(vehicle: int, k: int) -> np.ndarray:
+        table = tables.get(vehicle)
+        if table is None:
+            return np.array(vehicles[vehicle].position_at(k))
+        i = max(0, int(np.searchsorted(table[:, 0], k, side="right")) - 1)
+        return table[i, 1:]
+
+    return position
+
+
 def compute_metrics(scenario, run_dir: Path, subframes_done: int | None = None) -> dict:
     """metrics.json content from `vehicle-<id>.csv` logs in run_dir (missing logs count as empty).
     Only subframes the emulator completed are judged: in an interrupted run, a vehicle may have logged
     a transmission whose receivers never got to log theirs."""
     done = scenario.run.duration_ms if subframes_done is None else subframes_done
     ids = [v.id for v in scenario.vehicles]
-    vehicles = {v.id: v for v in scenario.vehicles}
+    position = _position_lookup(scenario, run_dir)
     logs = {node: _read_log(run_dir / f"vehicle-{node}.csv") for node in ids if (run_dir / f"vehicle-{node}.csv").exists()}
     for rows in logs.values():  # a vehicle stopped mid-subframe may not have logged what it received
         done = min([done] + [int(r["subframe"]) for r in rows if r["event"] == "end"])
@@ -53,11 +75,11 @@ def compute_metrics(scenario, run_dir: Path, subframes_done: int | None = None) 
     outcomes = {"received": 0, "half_duplex": 0, "collision": 0, "channel": 0}
     by_bin = defaultdict(lambda: [0, 0])  # bin -> [received, attempts]
     for sender, k, sub, seq in transmissions:
-        p_s = np.array(vehicles[sender].position_at(k))
+        p_s = position(sender, k)
         for receiver in ids:
             if receiver == sender:
                 continue
-            distance = float(np.linalg.norm(p_s - np.array(vehicles[receiver].position_at(k))))
+            distance = float(np.linalg.norm(p_s - position(receiver, k)))
             b = int(distance // DISTANCE_BIN_M)
             by_bin[b][1] += 1
             if (receiver, sender, seq) in received:

@@ -85,6 +85,93 @@ class ChannelConfig:
 
 
 @dataclass(frozen=True)
+class WorldConfig:
+    """What moves the vehicles (sumo_bridge): nothing (constant velocity from [[vehicles]]), real SUMO,
+    or the SUMO-free 3-D kinematic world. Paper §4 defaults: 1500 m two-way highway, two lanes per
+    direction, 5 m vehicles, accelerations in [-2.94, 4] m/s^2."""
+
+    kind: str = "none"  # none, sumo, kinematics
+    interface: str = "libsumo"  # libsumo (in-process) or traci (sumo-gui, a remote SUMO)
+    gui: bool = False  # sumo-gui through TraCI (needs a display)
+    traci_host: str = ""  # attach to a SUMO already running there (started with --remote-port)
+    traci_port: int = 8813
+    length_m: float = 1500.0
+    lanes_per_direction: int = 2
+    two_way: bool = True
+    net_file: str = ""  # an existing network instead of the built highway (relative to the scenario)
+    route_file: str = ""  # more SUMO traffic to load with it
+    sumocfg_file: str = ""  # or a whole SUMO configuration
+    vehicle_length_m: float = 5.0
+    accel_limits_mps2: tuple[float, float] = (-2.94, 4.0)
+    trajectory_every_ms: int = 10
+
+    def _validate(self, at: str) -> None:
+        _require(self.kind in ("none", "sumo", "kinematics"), f"{at}.kind", "must be 'none', 'sumo' or 'kinematics'")
+        _require(self.interface in ("libsumo", "traci"), f"{at}.interface", "must be 'libsumo' or 'traci'")
+        _require(not self.traci_host or self.interface == "traci", f"{at}.traci_host", "needs interface = 'traci'")
+        _require(0 < self.traci_port < 65536, f"{at}.traci_port", "must be a TCP port")
+        _require(10 <= self.length_m <= 100_000, f"{at}.length_m", "must be between 10 m and 100 km")
+        _require(1 <= self.lanes_per_direction <= 8, f"{at}.lanes_per_direction", "must be in 1..8")
+        _require(0 <= self.vehicle_length_m <= 30, f"{at}.vehicle_length_m", "must be in 0..30 m")
+        low, high = self.accel_limits_mps2
+        _require(low < 0 < high, f"{at}.accel_limits_mps2", "must be [low, high] with low < 0 < high")
+        _require(self.trajectory_every_ms >= 1, f"{at}.trajectory_every_ms", "must be at least 1")
+        for name in ("net_file", "route_file", "sumocfg_file"):
+            path = getattr(self, name)
+            _require(not path or Path(path).is_file(), f"{at}.{name}", f"no such file: {path}")
+        _require(not (self.sumocfg_file and self.net_file), f"{at}.sumocfg_file", "give a sumocfg_file or a net_file, not both")
+
+
+@dataclass(frozen=True)
+class PlatoonConfig:
+    """A platoon (SUMO) or formation (kinematic world): leader first. In SUMO the vehicles enter one
+    lane at `leader_start_m` (the leader's front bumper, along its first edge), each `gaps_m` (bumper to
+    bumper) behind the one ahead, at `speed_mps`. In the kinematic world they start where [[vehicles]]
+    puts them; the order gives each vehicle its vehicle in front."""
+
+    vehicles: tuple[int, ...]
+    gaps_m: tuple[float, ...] = ()  # one per follower; default 10 m each
+    speed_mps: float = 10.0
+    lane: int = 0
+    direction: str = "forward"  # forward (+x) or backward, on the built highway
+    leader_start_m: float = 200.0
+    edges: tuple[str, ...] = ()  # the route on a given network (default: the built highway's direction)
+    leader_profile: str = "constant"  # constant, paper_highway, sdr2_pulse, hil3_pulse, speed_table, commanded
+    profile_table: tuple[tuple[float, ...], ...] = ()  # speed_table rows: (t_s, speed) or (t_s, vx, vy, vz)
+
+    def gaps(self) -> tuple[float, ...]:
+        return self.gaps_m or (10.0,) * (len(self.vehicles) - 1)
+
+    def _validate(self, at: str) -> None:
+        from sumo_bridge.profiles import make_profile
+
+        _require(len(self.vehicles) >= 1, f"{at}.vehicles", "needs at least one vehicle")
+        _require(not self.gaps_m or len(self.gaps_m) == len(self.vehicles) - 1, f"{at}.gaps_m",
+                 f"needs one gap per follower ({len(self.vehicles) - 1})")
+        _require(all(g >= 0 for g in self.gaps()), f"{at}.gaps_m", "must not be negative")
+        _require(0 <= self.speed_mps <= 70, f"{at}.speed_mps", "must be in 0..70 m/s")
+        _require(self.direction in ("forward", "backward"), f"{at}.direction", "must be 'forward' or 'backward'")
+        if self.leader_profile != "commanded":
+            try:
+                make_profile(self.leader_profile, self.profile_table)
+            except ValueError as error:
+                raise ScenarioError(f"{at}.{error}") from None
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """The simple gap-keeping controller of `controller = "gap_keeping"` vehicles (node/control.py)."""
+
+    desired_gap_m: float = 10.0
+    gap_gain: float = 0.45
+    speed_gain: float = 1.2
+
+    def _validate(self, at: str) -> None:
+        _require(self.desired_gap_m >= 0, f"{at}.desired_gap_m", "must not be negative")
+        _require(self.gap_gain > 0 and self.speed_gain > 0, f"{at}.gap_gain", "gains must be positive")
+
+
+@dataclass(frozen=True)
 class VehicleConfig:
     """One vehicle: where it is, how it moves (until a SUMO bridge drives it), its radio impairments."""
 
@@ -94,6 +181,7 @@ class VehicleConfig:
     cfo_ppm: float = 0.0
     processing_latency_ms: int = 0  # the paper's timing misalignment: packets built this late
     traffic: TrafficConfig | None = None  # None: the scenario's [traffic]
+    controller: str = "none"  # none, or gap_keeping ([control]) when a world moves the vehicles
 
     def position_at(self, subframe: int) -> tuple[float, float, float]:
         """Position (m) at the start of a subframe, moving at constant velocity (no bridge)."""
@@ -107,6 +195,7 @@ class VehicleConfig:
             _require(len(value) == 3 and all(math.isfinite(v) for v in value), f"{at}.{name}", "must be 3 finite numbers")
         _require(abs(self.cfo_ppm) <= 10, f"{at}.cfo_ppm", "must be within +-10 ppm")
         _require(0 <= self.processing_latency_ms <= 100, f"{at}.processing_latency_ms", "must be in 0..100")
+        _require(self.controller in ("none", "gap_keeping"), f"{at}.controller", "must be 'none' or 'gap_keeping'")
 
 
 @dataclass(frozen=True)
@@ -119,11 +208,72 @@ class Scenario:
     channel: ChannelConfig = field(default_factory=ChannelConfig)
     traffic: TrafficConfig = field(default_factory=TrafficConfig)
     vehicles: tuple[VehicleConfig, ...] = ()
+    world: WorldConfig = field(default_factory=WorldConfig)
+    platoons: tuple[PlatoonConfig, ...] = ()
+    control: ControlConfig = field(default_factory=ControlConfig)
 
     def _validate(self, at: str) -> None:
         _require(len(self.vehicles) >= 2, "vehicles", "needs at least two vehicles")
         ids = [v.id for v in self.vehicles]
         _require(len(set(ids)) == len(ids), "vehicles", f"ids must be unique, got {ids}")
+        world = self.world
+        if world.kind == "none":
+            _require(not self.platoons, "platoons", "need a world (world.kind = 'sumo' or 'kinematics')")
+            for i, v in enumerate(self.vehicles):
+                _require(v.controller == "none", f"vehicles[{i}].controller", "needs a world to move the vehicle")
+            return
+        placed = [v for p in self.platoons for v in p.vehicles]
+        for i, p in enumerate(self.platoons):
+            for v in p.vehicles:
+                _require(v in ids, f"platoons[{i}].vehicles", f"no vehicle {v} (ids {ids})")
+        _require(len(placed) == len(set(placed)), "platoons", "a vehicle is in two platoons")
+        missing = sorted(set(ids) - set(placed))
+        _require(not missing, "platoons", f"vehicle(s) {missing} are in no platoon: a world places every vehicle")
+        if world.kind == "sumo":
+            for i, p in enumerate(self.platoons):
+                at_p = f"platoons[{i}]"
+                _require(p.lane < world.lanes_per_direction or bool(world.net_file or world.sumocfg_file),
+                         f"{at_p}.lane", f"the highway has {world.lanes_per_direction} lane(s) per direction")
+                _require(p.direction == "forward" or world.two_way, f"{at_p}.direction", "the highway is one-way")
+                _require(bool(p.edges) or not (world.net_file or world.sumocfg_file), f"{at_p}.edges",
+                         "name the route's edges on a given network")
+                tail = p.leader_start_m - sum(p.gaps()) - world.vehicle_length_m * len(p.vehicles)
+                _require(p.leader_start_m <= world.length_m or bool(p.edges), f"{at_p}.leader_start_m",
+                         f"beyond the {world.length_m:g} m road")
+                _require(tail >= 0, f"{at_p}.leader_start_m",
+                         f"too small: the platoon's last vehicle would start {-tail:.1f} m before the road begins")
+
+    def world_spec(self):
+        """The sumo_bridge WorldSpec of this scenario (vehicles in scenario order)."""
+        from sumo_bridge.network import BACKWARD_EDGE, FORWARD_EDGE, Placement
+        from sumo_bridge.profiles import make_profile
+        from sumo_bridge.world import VehicleSpec, WorldSpec
+
+        world = self.world
+        by_id = {}
+        for p in self.platoons:
+            front, position = -1, p.leader_start_m
+            edges = p.edges or ((FORWARD_EDGE,) if p.direction == "forward" else (BACKWARD_EDGE,))
+            for n, v in enumerate(p.vehicles):
+                if n:
+                    position -= world.vehicle_length_m + p.gaps()[n - 1]
+                profile = None
+                if n == 0 and p.leader_profile != "commanded":
+                    profile = make_profile(p.leader_profile, p.profile_table)
+                by_id[v] = (front, profile, Placement(v, tuple(edges), position, p.lane, p.speed_mps))
+                front = v
+        vehicles = []
+        for v in self.vehicles:
+            front, profile, placement = by_id[v.id]
+            vehicles.append(VehicleSpec(vehicle=v.id, accel_limits_mps2=world.accel_limits_mps2, profile=profile,
+                                        front=front, placement=placement, position_m=v.position_m,
+                                        velocity_mps=v.velocity_mps))
+        return WorldSpec(kind=world.kind, vehicles=tuple(vehicles), seed=self.run.seed,
+                         vehicle_length_m=world.vehicle_length_m, interface="traci" if world.gui else world.interface,
+                         gui=world.gui, traci_host=world.traci_host, traci_port=world.traci_port,
+                         length_m=world.length_m, lanes_per_direction=world.lanes_per_direction,
+                         two_way=world.two_way, net_file=world.net_file, route_file=world.route_file,
+                         sumocfg_file=world.sumocfg_file)
 
     def traffic_of(self, vehicle: VehicleConfig) -> TrafficConfig:
         return vehicle.traffic or self.traffic
@@ -148,7 +298,17 @@ class Scenario:
             peer_timeout_s=self.run.peer_timeout_s,
             traffic=self.traffic_of(vehicle),
             processing_latency_ms=vehicle.processing_latency_ms,
+            controller=self._controller(vehicle),
         )
+
+    def _controller(self, vehicle: VehicleConfig):
+        if vehicle.controller == "none":
+            return None
+        from node.control import GapKeeping
+
+        c = self.control
+        return GapKeeping(desired_gap_m=c.desired_gap_m, gap_gain=c.gap_gain, speed_gain=c.speed_gain,
+                          accel_limits_mps2=self.world.accel_limits_mps2)
 
 
 def _require(condition: bool, key: str, message: str) -> None:
@@ -271,6 +431,11 @@ def load(source: str | Path | dict, overrides: list[str] = ()) -> Scenario:
         except tomllib.TOMLDecodeError as error:
             raise ScenarioError(f"{path}: not valid TOML: {error}") from None
         document.setdefault("name", path.stem)
+        world = document.get("world")
+        if isinstance(world, dict):  # SUMO files are named relative to the scenario file
+            for name in ("net_file", "route_file", "sumocfg_file"):
+                if isinstance(world.get(name), str) and world[name] and not Path(world[name]).is_absolute():
+                    world[name] = str(path.parent / world[name])
     for text in overrides:
         _set_path(document, *parse_override(text))
     return _build(Scenario, document, "")

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from node.control import GapKeeping
 from node.traffic import TrafficConfig
 from radio.sidelink.pool import SubchannelConfig
 
@@ -20,3 +21,4 @@ class NodeConfig:
     peer_timeout_s: float
     traffic: TrafficConfig
     processing_latency_ms: int = 0
+    controller: GapKeeping | None = None  # None: this vehicle commands nothing (or there is no bridge)

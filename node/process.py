@@ -1,11 +1,13 @@
 """One vehicle as an OS process: traffic -> sidelink baseband -> IQ front end, and back, once per 1 ms
 subframe, in lockstep with the channel emulator (ARCHITECTURE.md, "the subframe cycle") or over a raw
-ZMQ front end to GNU Radio and a USRP.
+ZMQ front end to GNU Radio and a USRP. With a bridge (sumo_bridge: SUMO or the kinematic world) the
+vehicle also reads its true state_k before building TX_k and answers command_k, its controller's
+acceleration, after receiving RX_k (applied before the bridge's step k+1).
 
 The event log `vehicle-<id>.csv` is written as the run goes (flushed every 100 subframes and on every
 exit path), so an interrupted run keeps what it had; its last row, `end`, gives the number of
 subframes the vehicle fully processed. Exit codes: 0 done, 2 bad scenario or arguments,
-3 the emulator stopped answering, 130 interrupted.
+3 the emulator or the bridge stopped answering (or broke its protocol), 130 interrupted.
 """
 from __future__ import annotations
 
@@ -21,6 +23,9 @@ from radio.iq import FrontEndTimeout, IqFormatError
 from radio.numerology import numerology_for_bandwidth
 from radio.sidelink.receiver import SidelinkReceiver
 from radio.sidelink.transmitter import SidelinkTransmitter, make_transmission
+from sumo_bridge.protocol import BridgeEnded, BridgeTimeout, ProtocolError, WorldState
+
+STARTUP_TIMEOUT_S = 120.0  # the bridge starts SUMO and waits for every process before state_0
 
 LOG_FIELDS = ("subframe", "event", "peer", "seq", "subchannel", "created_subframe", "rsrp_dbm")
 
@@ -67,9 +72,22 @@ class VehicleRadio:
         return rows
 
 
-def run_node(config: NodeConfig, front, out_dir: Path) -> int:
+def controller_command(config: NodeConfig, state: WorldState):
+    """The acceleration this vehicle's controller decides from state_k (None: it commands nothing)."""
+    if config.controller is None:
+        return None
+    me = state.index(config.node_id)
+    front = int(state.front[me])
+    if front < 0:
+        return 0.0
+    return config.controller.accel(float(state.gap_m[me]), float(state.speed_mps[me]),
+                                   float(state.speed_mps[state.index(front)]))
+
+
+def run_node(config: NodeConfig, front, out_dir: Path, bridge=None) -> int:
     """The process loop over any IQ front end (radio.iq.FrontEnd: the emulator's, or raw ZMQ to GNU
-    Radio / a USRP); it closes the front end when it ends."""
+    Radio / a USRP), with a sumo_bridge.protocol.BridgePeer if a world moves the vehicles; it closes
+    the front end (and the bridge peer) when it ends."""
     node_id = config.node_id
     radio = VehicleRadio(config)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -90,13 +108,20 @@ def run_node(config: NodeConfig, front, out_dir: Path) -> int:
                                   created_subframe=packet.created_subframe, rsrp_dbm=""))
 
         try:
+            if bridge is not None:
+                bridge.handshake(STARTUP_TIMEOUT_S)
+                state = bridge.state(0, STARTUP_TIMEOUT_S)
             send(0)
             for k in range(config.duration_ms):
                 received = front.receive(k, timeout_s)
                 # TX_{k+1} goes out before RX_k is decoded, so the emulator computes subframe k+1 while
                 # this vehicle decodes k: what the vehicle sends never depends on the subframe just
-                # received (a one-subframe processing time, within the MAC's T1 >= 1 ms).
+                # received (a one-subframe processing time, within the MAC's T1 >= 1 ms). Likewise
+                # command_k is decided on state_k and what was decoded up to RX_{k-1}.
                 if k + 1 < config.duration_ms:
+                    if bridge is not None:
+                        bridge.command(k, node_id, controller_command(config, state))
+                        state = bridge.state(k + 1, timeout_s)
                     send(k + 1)
                 if received.samples is not None:
                     log.writerows(radio.receive(k, received.samples))
@@ -109,8 +134,14 @@ def run_node(config: NodeConfig, front, out_dir: Path) -> int:
         except IqFormatError as error:
             print(f"vehicle {node_id}: bad message from the emulator: {error}; stopping", file=sys.stderr)
             code = 3
+        except (BridgeTimeout, BridgeEnded, ProtocolError) as error:
+            print(f"vehicle {node_id}: {error}; stopping", file=sys.stderr)
+            code = 3
         except KeyboardInterrupt:
             code = 130
+        finally:
+            if bridge is not None:
+                bridge.close()
         # The subframes this vehicle fully processed: an interrupted run is judged only up to there.
         log.writerow(dict(subframe=completed, event="end", peer="", seq="", subchannel="", created_subframe="", rsrp_dbm=""))
     return code

@@ -1,0 +1,92 @@
+"""Leader motion profiles: the acceleration a platoon or formation leader follows, as a function of
+time. The bridge applies a profile like any commanded acceleration, at the middle of each 1 ms step
+(midpoint rule), so the leader's speed tracks the profile's integral to O(dt^2) per step.
+
+Presets from the paper (../shared/paper, §3 and §4):
+
+- `paper_highway` (§4, Fig. "sumoRes"): enter at 10 m/s, accelerate to 22.2 m/s in 5 s; from 15 s
+  decelerate to 9.7 m/s in 5 s; then accelerate to 22.2 m/s in 15 s. Piecewise-constant accelerations
+  2.44, -2.5 and 0.833 m/s^2, inside the paper's limits [-2.94, 4].
+- `sdr2_pulse` (§3, eq. "acc"): a(t) = c (2478 - t)(t - 478) for 478 <= t <= 2478 ms. The paper prints
+  c = 4 m/s^2 without normalising the parabola (its peak would be 4e6 m/s^2); we implement the evident
+  intent, a parabolic pulse whose peak is 4 m/s^2: a(t) = 4 (2478 - t)(t - 478) / 1000^2.
+- `hil3_pulse` (§3, eq. "acc2"): likewise 4 (4000 - t)(t - 2400) / 800^2 for 2400 <= t <= 4000 ms.
+
+Tables give a speed (or, in 3-D, a velocity) against time, linear in between; the acceleration is
+each segment's slope. A profile never looks at the vehicle: it is a pure function of t.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+PRESETS = ("constant", "paper_highway", "sdr2_pulse", "hil3_pulse")
+
+
+@dataclass(frozen=True)
+class SpeedTable:
+    """Piecewise-linear speed (or velocity, one column per axis) against time; constant outside."""
+
+    times_s: np.ndarray
+    values: np.ndarray  # (n,) or (n, 3)
+
+    def accel(self, t_s: float):
+        i = int(np.searchsorted(self.times_s, t_s, side="right")) - 1
+        if i < 0 or i >= len(self.times_s) - 1:
+            return np.zeros_like(self.values[0]) if self.values.ndim == 2 else 0.0
+        slope = (self.values[i + 1] - self.values[i]) / (self.times_s[i + 1] - self.times_s[i])
+        return slope if self.values.ndim == 2 else float(slope)
+
+    def speed(self, t_s: float):
+        if self.values.ndim == 1:
+            return float(np.interp(t_s, self.times_s, self.values))
+        return np.array([np.interp(t_s, self.times_s, self.values[:, a]) for a in range(self.values.shape[1])])
+
+
+def _pulse(t_ms: float, start_ms: float, stop_ms: float, peak_mps2: float) -> float:
+    if not start_ms <= t_ms <= stop_ms:
+        return 0.0
+    half = (stop_ms - start_ms) / 2
+    return peak_mps2 * (stop_ms - t_ms) * (t_ms - start_ms) / half**2
+
+
+@dataclass(frozen=True)
+class LeaderProfile:
+    """The leader's acceleration a(t) (m/s^2): a preset name, or a speed/velocity table."""
+
+    name: str
+    table: SpeedTable | None = None
+
+    def accel(self, t_s: float):
+        if self.table is not None:
+            return self.table.accel(t_s)
+        t_ms = t_s * 1e3
+        if self.name == "constant":
+            return 0.0
+        if self.name == "paper_highway":
+            return self._paper_highway.accel(t_s)
+        if self.name == "sdr2_pulse":
+            return _pulse(t_ms, 478.0, 2478.0, 4.0)
+        if self.name == "hil3_pulse":
+            return _pulse(t_ms, 2400.0, 4000.0, 4.0)
+        raise ValueError(f"unknown leader profile {self.name!r} (presets: {', '.join(PRESETS)})")
+
+    @property
+    def _paper_highway(self) -> SpeedTable:
+        return SpeedTable(np.array([0.0, 5.0, 15.0, 20.0, 35.0]), np.array([10.0, 22.2, 22.2, 9.7, 22.2]))
+
+
+def make_profile(name: str, table=()) -> LeaderProfile:
+    """A profile from scenario fields: a preset, or "speed_table" with rows (t_s, speed) or (t_s, vx, vy, vz)."""
+    if name == "speed_table":
+        rows = np.asarray(table, dtype=float)
+        if rows.ndim != 2 or rows.shape[0] < 2 or rows.shape[1] not in (2, 4):
+            raise ValueError("profile_table: needs at least two rows of (t_s, speed) or (t_s, vx, vy, vz)")
+        if np.any(np.diff(rows[:, 0]) <= 0):
+            raise ValueError("profile_table: times must increase")
+        values = rows[:, 1] if rows.shape[1] == 2 else rows[:, 1:]
+        return LeaderProfile(name, SpeedTable(rows[:, 0], values))
+    if name not in PRESETS:
+        raise ValueError(f"leader_profile: unknown {name!r} (one of {', '.join(PRESETS)}, speed_table)")
+    return LeaderProfile(name)

@@ -1,0 +1,224 @@
+"""Real SUMO as the bridge's world: libsumo in-process by default, TraCI to watch the run in sumo-gui or
+to attach to a SUMO already running elsewhere. libsumo and TraCI expose the same API, so one code path
+serves both (`self._sim` is the `libsumo` module or a TraCI connection).
+
+SUMO runs at a 1 ms step with the ballistic update (positions advance by the mean of the old and new
+speed, so a constant acceleration moves a vehicle exactly as the kinematics say) and never teleports
+a vehicle. Every vehicle is driven only by the accelerations the bridge applies: speed mode 0 (no
+car-following or safety checks of SUMO's own), lane-change mode 0, and each step its speed is set to
+v + a*dt (a leader's `a` from its profile, a follower's the last commanded one, held: zero-order
+hold; clipped to the vehicle's limits; a speed cannot go below zero, SUMO cannot reverse). Collisions
+SUMO detects are reported in the state, never hidden (`--collision.action warn` keeps the vehicles).
+
+Gaps are bumper to bumper along the lane (front vehicle's lane position minus its length minus ours),
+between vehicles on the same edge and lane; across an edge boundary there is no gap (NaN): the built
+highway is one edge per direction.
+"""
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+from traci.constants import (VAR_ACCELERATION, VAR_ANGLE, VAR_LANE_ID, VAR_LANEPOSITION, VAR_POSITION3D,
+                             VAR_SPEED)
+
+from sumo_bridge.network import Placement, build_highway, sumo_binary, sumo_id, write_routes
+from sumo_bridge.protocol import WorldState
+from sumo_bridge.world import STEP_S, WorldSpec
+
+# What the bridge reads of each vehicle each step, in this order.
+_READ = (VAR_POSITION3D, VAR_SPEED, VAR_ACCELERATION, VAR_ANGLE, VAR_LANE_ID, VAR_LANEPOSITION)
+
+
+class SumoError(RuntimeError):
+    """SUMO refused or failed; carries SUMO's own message."""
+
+
+class SumoWorld:
+    """The World of sumo_bridge.world over real SUMO."""
+
+    def __init__(self, spec: WorldSpec, work_dir: Path):
+        if spec.kind != "sumo":
+            raise ValueError(f"SumoWorld needs a 'sumo' world spec, got {spec.kind!r}")
+        self.spec = spec
+        self.work_dir = Path(work_dir)
+        self.ids = spec.ids
+        self._sid = [sumo_id(v) for v in self.ids]
+        self._row = {v: i for i, v in enumerate(self.ids)}
+        self._profiles = [(i, v.profile) for i, v in enumerate(spec.vehicles) if v.profile is not None]
+        self._commanded = {v.vehicle for v in spec.vehicles if v.profile is None}
+        self._low = np.array([v.accel_limits_mps2[0] for v in spec.vehicles])
+        self._high = np.array([v.accel_limits_mps2[1] for v in spec.vehicles])
+        self._held = np.zeros(len(self.ids))
+        self._speed = np.zeros(len(self.ids))
+        self._sim = None
+        self._getters = ()
+        self._label = None
+        self.k = 0
+
+    # -- starting -----------------------------------------------------------------------------------
+    def _inputs(self) -> list[str]:
+        """SUMO's input options: the scenario's files, or the built highway, plus the platoons."""
+        spec = self.spec
+        placements = [v.placement for v in spec.vehicles]
+        if any(not isinstance(p, Placement) for p in placements):
+            raise ValueError("every vehicle of a SUMO world needs a placement")
+        routes = str(write_routes(self.work_dir / "platoons.rou.xml", placements, spec.vehicle_length_m))
+        if spec.sumocfg_file:
+            # Our vehicles ride in as an additional file, keeping the configuration's own.
+            cfg = Path(spec.sumocfg_file)
+            try:
+                node = ET.parse(cfg).find(".//additional-files")
+            except (OSError, ET.ParseError) as exc:
+                raise SumoError(f"{cfg}: cannot read the SUMO configuration: {exc}") from None
+            extra = [] if node is None else [str((cfg.parent / f).resolve()) for f in node.get("value", "").split(",") if f]
+            return ["-c", str(cfg), "--additional-files", ",".join(extra + [routes])]
+        if spec.net_file:
+            net = spec.net_file
+        else:
+            net = str(build_highway(self.work_dir, spec.length_m, spec.lanes_per_direction, spec.two_way))
+        return ["-n", net, "-r", ",".join(([spec.route_file] if spec.route_file else []) + [routes])]
+
+    def _options(self) -> list[str]:
+        return [*self._inputs(), "--step-length", f"{STEP_S}", "--step-method.ballistic", "true",
+                "--time-to-teleport", "-1", "--collision.action", "warn", "--collision.check-junctions", "true",
+                "--seed", str(self.spec.seed), "--no-step-log", "true", *self.spec.extra_sumo_args]
+
+    def start(self) -> WorldState:
+        """Load SUMO, insert the platoons (SUMO's first step), hand the vehicles to the bridge."""
+        spec = self.spec
+        self.work_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            if spec.interface == "libsumo" and not spec.gui:
+                import libsumo
+
+                libsumo.start([sumo_binary("sumo"), *self._options()])
+                self._sim = libsumo
+                self._getters = _libsumo_getters()
+            else:
+                import traci
+
+                self._label = f"bridge-{id(self)}"
+                if spec.traci_host:
+                    traci.init(spec.traci_port, host=spec.traci_host, label=self._label)
+                else:
+                    binary = sumo_binary("sumo-gui" if spec.gui else "sumo")
+                    extra = ["--start", "--quit-on-end"] if spec.gui else []
+                    traci.start([binary, *self._options(), *extra], label=self._label)
+                self._sim = traci.getConnection(self._label)
+            self._sim.simulationStep()  # inserts every vehicle departing at 0
+        except SumoError:
+            raise
+        except Exception as exc:  # libsumo.TraCIException, traci.FatalTraCIError: SUMO's message
+            self.close()
+            raise SumoError(f"SUMO: {exc}") from None
+        present = set(self._sim.vehicle.getIDList())
+        missing = [v for v, s in zip(self.ids, self._sid) if s not in present]
+        if missing:
+            self.close()
+            raise SumoError(f"SUMO did not insert vehicle(s) {missing}: check the placements against the network")
+        for s in self._sid:
+            self._sim.vehicle.setSpeedMode(s, 0)
+            self._sim.vehicle.setLaneChangeMode(s, 0)
+            if self._sim is not _libsumo():
+                # Over TraCI one subscription answer per step beats six round trips per vehicle; in
+                # libsumo direct calls are cheaper than building the subscription maps.
+                self._sim.vehicle.subscribe(s, _READ)
+        return self._read()
+
+    # -- stepping -----------------------------------------------------------------------------------
+    def step(self, commands: dict) -> WorldState:
+        for vehicle, accel in commands.items():
+            if accel is None:
+                continue
+            if vehicle not in self._commanded:
+                raise ValueError(f"vehicle {vehicle} follows its profile; it takes no commanded acceleration")
+            if not isinstance(accel, (int, float)):
+                raise ValueError(f"vehicle {vehicle}: SUMO takes one longitudinal acceleration, got {accel!r}")
+            self._held[self._row[vehicle]] = accel
+        accel = self._held.copy()
+        t_mid_s = (self.k + 0.5) * STEP_S
+        for row, profile in self._profiles:
+            accel[row] = profile.accel(t_mid_s)
+        np.clip(accel, self._low, self._high, out=accel)
+        speeds = np.maximum(self._speed + accel * STEP_S, 0.0)
+        vehicle = self._sim.vehicle
+        try:
+            for s, v in zip(self._sid, speeds.tolist()):
+                vehicle.setSpeed(s, v)
+            self._sim.simulationStep()
+        except Exception as exc:
+            raise SumoError(f"SUMO at step {self.k + 1}: {exc}") from None
+        self.k += 1
+        return self._read()
+
+    def _fetch(self) -> list[tuple]:
+        """(position, speed, acceleration, angle, lane id, lane position) per vehicle, scenario order."""
+        vehicle = self._sim.vehicle
+        try:
+            if self._sim is _libsumo():
+                return list(zip(*[[g(s) for s in self._sid] for g in self._getters]))
+            results = vehicle.getAllSubscriptionResults()
+            return [tuple(results[s][var] for var in _READ) for s in self._sid]
+        except (KeyError, Exception) as exc:
+            present = set(vehicle.getIDList())
+            gone = [v for v, s in zip(self.ids, self._sid) if s not in present]
+            if gone:
+                raise SumoError(f"vehicle(s) {gone} left the network at step {self.k}") from None
+            raise SumoError(f"SUMO at step {self.k}: {exc}") from None
+
+    def _read(self) -> WorldState:
+        rows = self._fetch()
+        n = len(rows)
+        position = np.array([r[0] for r in rows], dtype=float)
+        speed = np.array([r[1] for r in rows], dtype=float)
+        heading = np.radians(90.0 - np.array([r[3] for r in rows], dtype=float))  # SUMO: 0 = north, clockwise
+        lane = np.array([int(r[4].rpartition("_")[2]) for r in rows], dtype=np.int32)
+        gap = np.full(n, math.nan)
+        front = np.full(n, -1, dtype=np.int32)
+        order = sorted(range(n), key=lambda i: (rows[i][4], rows[i][5]))
+        for behind, ahead in zip(order, order[1:]):
+            if rows[behind][4] == rows[ahead][4]:
+                gap[behind] = rows[ahead][5] - self.spec.vehicle_length_m - rows[behind][5]
+                front[behind] = self.ids[ahead]
+        collisions = ()
+        if self._sim.simulation.getCollidingVehiclesNumber():
+            collisions = tuple((_vehicle(c.collider), _vehicle(c.victim)) for c in self._sim.simulation.getCollisions())
+        self._speed = speed
+        state = WorldState(
+            k=self.k, ids=np.array(self.ids, dtype=np.int32), position_m=position,
+            velocity_mps=np.stack([speed * np.cos(heading), speed * np.sin(heading), np.zeros(n)], axis=1),
+            speed_mps=speed, accel_mps2=np.array([r[2] for r in rows], dtype=float),
+            heading_rad=heading, lane=lane, gap_m=gap, front=front, collisions=collisions,
+        )
+        return state
+
+    def close(self) -> None:
+        if self._sim is not None:
+            try:
+                self._sim.close()
+            except Exception:  # SUMO already gone (killed, GUI closed): nothing left to release
+                pass
+            self._sim = None
+
+
+def _vehicle(sid: str) -> int:
+    return int(sid[1:]) if sid.startswith("v") and sid[1:].isdigit() else -1
+
+
+def _libsumo():
+    import libsumo
+
+    return libsumo
+
+
+def _libsumo_getters():
+    """libsumo's getters for _READ. The compiled functions themselves where the wheel exposes them:
+    the Python wrappers around them double the cost of the 6 x 32 reads per step."""
+    import libsumo
+
+    names = ("getPosition3D", "getSpeed", "getAcceleration", "getAngle", "getLaneID", "getLanePosition")
+    compiled = getattr(libsumo, "_libsumo", None)
+    return tuple(getattr(compiled, f"vehicle_{n}", None) or getattr(libsumo.vehicle, n) for n in names)
