@@ -1,8 +1,10 @@
 """One vehicle as an OS process: traffic -> sidelink baseband -> IQ front end, and back, once per 1 ms
 subframe, in lockstep with the channel emulator (ARCHITECTURE.md, "the subframe cycle") or over a raw
 ZMQ front end to GNU Radio and a USRP. With a bridge (sumo_bridge: SUMO or the kinematic world) the
-vehicle also reads its true state_k before building TX_k and answers command_k, its controller's
-acceleration, after receiving RX_k (applied before the bridge's step k+1).
+vehicle also reads its true state_k before building TX_k and sends command_k, its controller's
+acceleration decided on state_k and everything decoded up to RX_{k-1}, as soon as it has both: right
+after decoding RX_{k-1}. So the bridge steps k -> k+1 while the emulator computes RX_k, off the
+subframe's critical path (the bridge applies command_k before its step k+1).
 
 The event log `vehicle-<id>.csv` is written as the run goes (flushed every 100 subframes and on every
 exit path), so an interrupted run keeps what it had; its last row, `end`, gives the number of
@@ -108,23 +110,26 @@ def run_node(config: NodeConfig, front, out_dir: Path, bridge=None) -> int:
                                   created_subframe=packet.created_subframe, rsrp_dbm=""))
 
         try:
+            last = config.duration_ms - 1
             if bridge is not None:
                 bridge.handshake(STARTUP_TIMEOUT_S)
                 state = bridge.state(0, STARTUP_TIMEOUT_S)
             send(0)
+            if bridge is not None and last > 0:
+                bridge.command(0, node_id, controller_command(config, state))
             for k in range(config.duration_ms):
                 received = front.receive(k, timeout_s)
                 # TX_{k+1} goes out before RX_k is decoded, so the emulator computes subframe k+1 while
                 # this vehicle decodes k: what the vehicle sends never depends on the subframe just
-                # received (a one-subframe processing time, within the MAC's T1 >= 1 ms). Likewise
-                # command_k is decided on state_k and what was decoded up to RX_{k-1}.
-                if k + 1 < config.duration_ms:
+                # received (a one-subframe processing time, within the MAC's T1 >= 1 ms).
+                if k < last:
                     if bridge is not None:
-                        bridge.command(k, node_id, controller_command(config, state))
-                        state = bridge.state(k + 1, timeout_s)
+                        state = bridge.state(k + 1, STARTUP_TIMEOUT_S if k == 0 else timeout_s)
                     send(k + 1)
                 if received.samples is not None:
                     log.writerows(radio.receive(k, received.samples))
+                if bridge is not None and k + 1 < last:
+                    bridge.command(k + 1, node_id, controller_command(config, state))
                 completed = k + 1
                 if k % 100 == 99:
                     handle.flush()

@@ -90,6 +90,8 @@ class SumoWorld:
         """Load SUMO, insert the platoons (SUMO's first step), hand the vehicles to the bridge."""
         spec = self.spec
         self.work_dir.mkdir(parents=True, exist_ok=True)
+        if (spec.net_file or spec.route_file or spec.sumocfg_file) and not spec.traci_host:
+            self._preflight()
         try:
             if spec.interface == "libsumo" and not spec.gui:
                 import libsumo
@@ -113,7 +115,7 @@ class SumoWorld:
             raise
         except Exception as exc:  # libsumo.TraCIException, traci.FatalTraCIError: SUMO's message
             self.close()
-            raise SumoError(f"SUMO: {exc}") from None
+            raise SumoError(f"SUMO: {_message(exc)}") from None
         present = set(self._sim.vehicle.getIDList())
         missing = [v for v, s in zip(self.ids, self._sid) if s not in present]
         if missing:
@@ -127,6 +129,19 @@ class SumoWorld:
                 # libsumo direct calls are cheaper than building the subscription maps.
                 self._sim.vehicle.subscribe(s, _READ)
         return self._read()
+
+    def _preflight(self) -> None:
+        """Load the scenario's own SUMO files once in a throw-away `sumo` process: SUMO's parser can
+        crash on a malformed file (a segfault would take the bridge down with it in libsumo), and
+        its error messages go to its stderr, which we capture here."""
+        import subprocess
+
+        result = subprocess.run([sumo_binary("sumo"), *self._options(), "--end", f"{STEP_S}"],
+                                capture_output=True, text=True, timeout=120)
+        if result.returncode != 0:
+            said = (result.stderr or result.stdout).strip() or "no message"
+            how = "crashed" if result.returncode < 0 or result.returncode > 128 else "failed"
+            raise SumoError(f"SUMO {how} (exit code {result.returncode}) loading the scenario's files: {said}")
 
     # -- stepping -----------------------------------------------------------------------------------
     def step(self, commands: dict) -> WorldState:
@@ -150,7 +165,7 @@ class SumoWorld:
                 vehicle.setSpeed(s, v)
             self._sim.simulationStep()
         except Exception as exc:
-            raise SumoError(f"SUMO at step {self.k + 1}: {exc}") from None
+            raise SumoError(f"SUMO at step {self.k + 1}: {_message(exc)}") from None
         self.k += 1
         return self._read()
 
@@ -167,7 +182,7 @@ class SumoWorld:
             gone = [v for v, s in zip(self.ids, self._sid) if s not in present]
             if gone:
                 raise SumoError(f"vehicle(s) {gone} left the network at step {self.k}") from None
-            raise SumoError(f"SUMO at step {self.k}: {exc}") from None
+            raise SumoError(f"SUMO at step {self.k}: {_message(exc)}") from None
 
     def _read(self) -> WorldState:
         rows = self._fetch()
@@ -202,6 +217,11 @@ class SumoWorld:
             except Exception:  # SUMO already gone (killed, GUI closed): nothing left to release
                 pass
             self._sim = None
+
+
+def _message(exc: Exception) -> str:
+    """SUMO's text of an exception (libsumo's TraCIException prints as a SWIG proxy)."""
+    return str(exc.args[0]) if exc.args else str(exc)
 
 
 def _vehicle(sid: str) -> int:

@@ -1,0 +1,184 @@
+"""Real SUMO (libsumo, and TraCI for the same path) driven by the bridge's world: the built highway,
+platoon insertion, the leader's profile, commanded accelerations, gaps, collisions, determinism."""
+import math
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+import sumolib
+
+from hil.scenario import ScenarioError, load
+from sumo_bridge.network import build_highway
+from sumo_bridge.protocol import encode_state
+from sumo_bridge.sumo import SumoError
+from sumo_bridge.world import STEP_S, make_world
+
+
+def scenario(platoon=None, world=None, n=3):
+    return load({
+        "run": {"seed": 5},
+        "world": {"kind": "sumo", **(world or {})},
+        "platoons": [{"vehicles": list(range(1, n + 1)), "gaps_m": [10.0] * (n - 1), "speed_mps": 10.0,
+                      "leader_start_m": 100.0, **(platoon or {})}],
+        "vehicles": [{"id": i} for i in range(1, n + 1)],
+    })
+
+
+@pytest.fixture
+def world_of(tmp_path):
+    worlds = []
+
+    def make(s):
+        worlds.append(make_world(s.world_spec(), tmp_path / f"sumo{len(worlds)}"))
+        return worlds[-1]
+
+    yield make
+    for w in worlds:
+        w.close()
+
+
+def test_built_highway_is_the_papers_road(tmp_path):
+    net = sumolib.net.readNet(str(build_highway(tmp_path, 1500.0, 2, two_way=True)))
+    edges = {e.getID(): e for e in net.getEdges()}
+    assert set(edges) == {"forward", "backward"}
+    for e in edges.values():
+        assert e.getLaneNumber() == 2 and e.getLength() == pytest.approx(1500.0, abs=0.01)
+    assert edges["forward"].getFromNode().getCoord()[0] < edges["forward"].getToNode().getCoord()[0]
+
+
+def test_platoon_enters_with_the_given_gaps_and_speed(world_of):
+    s = scenario(platoon={"gaps_m": [10.0, 20.0]})
+    state = world_of(s).start()
+    np.testing.assert_allclose(state.position_m[:, 0], [100.0, 85.0, 60.0])
+    np.testing.assert_allclose(state.gap_m[1:], [10.0, 20.0])
+    assert math.isnan(state.gap_m[0]) and state.front.tolist() == [-1, 1, 2]
+    np.testing.assert_allclose(state.speed_mps, 10.0)
+    assert state.lane.tolist() == [0, 0, 0]
+    np.testing.assert_allclose(state.heading_rad, 0.0, atol=1e-12)  # +x
+
+
+def test_leader_follows_the_paper_highway_profile(world_of):
+    w = world_of(scenario(platoon={"leader_profile": "paper_highway"}))
+    w.start()
+    expected = lambda t: np.interp(t, [0, 5, 15, 20, 35], [10, 22.2, 22.2, 9.7, 22.2])
+    worst = 0.0
+    for k in range(1, 18001):
+        state = w.step({})
+        if k % 250 == 0:
+            worst = max(worst, abs(state.speed_mps[0] - expected(k * STEP_S)))
+    assert worst < 1e-6  # piecewise-constant accelerations on whole-ms breakpoints: exact up to rounding
+    assert state.speed_mps[0] == pytest.approx(22.2 - 2.5 * 3, abs=1e-6)
+
+
+def test_commanded_acceleration_changes_speed_by_a_dt_per_step(world_of):
+    w = world_of(scenario())
+    previous = w.start()
+    for a in (1.0, -2.0, 3.5, -2.94, 4.0):
+        state = w.step({2: a})
+        assert state.speed_mps[1] - previous.speed_mps[1] == pytest.approx(a * STEP_S, abs=1e-9)
+        assert state.accel_mps2[1] == pytest.approx(a, abs=1e-6)
+        # ballistic update: the distance is the mean speed times dt
+        moved = state.position_m[1, 0] - previous.position_m[1, 0]
+        assert moved == pytest.approx((state.speed_mps[1] + previous.speed_mps[1]) / 2 * STEP_S, abs=1e-6)
+        assert state.speed_mps[2] == pytest.approx(10.0)  # no command: held at zero
+        previous = state
+
+
+def test_gaps_match_positions_and_lengths(world_of):
+    w = world_of(scenario(n=4))
+    w.start()
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        state = w.step({v: float(rng.uniform(-2.94, 4.0)) for v in (2, 3, 4)})
+    x = state.position_m[:, 0]
+    np.testing.assert_allclose(state.gap_m[1:], x[:-1] - 5.0 - x[1:], atol=1e-6)
+
+
+def test_backward_platoon_drives_minus_x_in_the_other_carriageway(world_of):
+    state = world_of(scenario(platoon={"direction": "backward", "lane": 1})).start()
+    np.testing.assert_allclose(np.abs(state.heading_rad), math.pi, atol=1e-9)
+    np.testing.assert_allclose(state.velocity_mps[:, 0], -10.0)
+    assert np.all(state.position_m[:, 1] > 0)  # right-hand traffic: the other side of the road
+    np.testing.assert_allclose(state.position_m[:, 0], [1400.0, 1415.0, 1430.0])
+
+
+def test_collision_is_reported_not_hidden(world_of):
+    w = world_of(scenario(platoon={"gaps_m": [1.0, 10.0]}))
+    w.start()
+    collisions = []
+    for _ in range(1500):
+        collisions += w.step({2: 4.0}).collisions
+        if collisions:
+            break
+    assert (2, 1) in collisions
+
+
+def test_same_scenario_same_trajectory_bit_for_bit(world_of):
+    def run():
+        w = world_of(scenario(platoon={"leader_profile": "sdr2_pulse"}))
+        out = [encode_state(w.start())]
+        rng = np.random.default_rng(9)
+        for _ in range(600):
+            out.append(encode_state(w.step({2: float(rng.uniform(-2, 2)), 3: float(rng.uniform(-2, 2))})))
+        w.close()
+        return out
+
+    assert run() == run()
+
+
+def test_traci_and_libsumo_give_the_same_states(world_of):
+    def run(interface):
+        w = world_of(scenario(platoon={"leader_profile": "hil3_pulse"}, world={"interface": interface}))
+        states = [w.start()] + [w.step({2: 0.5, 3: -0.5}) for _ in range(200)]
+        w.close()
+        return states
+
+    for a, b in zip(run("libsumo"), run("traci")):
+        np.testing.assert_array_equal(a.position_m, b.position_m)
+        np.testing.assert_array_equal(a.speed_mps, b.speed_mps)
+
+
+def test_leader_takes_no_command(world_of):
+    w = world_of(scenario(platoon={"leader_profile": "paper_highway"}))
+    w.start()
+    with pytest.raises(ValueError, match="vehicle 1 follows its profile"):
+        w.step({1: 1.0})
+
+
+def test_sumo_errors_surface_with_sumos_message(tmp_path, world_of):
+    net = build_highway(tmp_path, 1500.0, 2)
+    s = scenario(world={"net_file": str(net)}, platoon={"edges": ["nowhere"]})
+    with pytest.raises(SumoError, match="The edge 'nowhere' within the route 'route0' is not known"):
+        world_of(s).start()
+
+
+def test_malformed_network_is_an_error_not_a_crash(tmp_path, world_of):
+    bad = tmp_path / "bad.net.xml"
+    bad.write_text("<net><edge id='x'></net>")  # SUMO's own parser segfaults on this one
+    s = scenario(world={"net_file": str(bad)}, platoon={"edges": ["x"]})
+    with pytest.raises(SumoError, match="SUMO crashed"):
+        world_of(s).start()
+
+
+def test_platoon_that_does_not_fit_on_the_road_is_a_scenario_error():
+    with pytest.raises(ScenarioError, match=r"platoons\[0\]\.leader_start_m"):
+        scenario(platoon={"leader_start_m": 20.0})
+    with pytest.raises(ScenarioError, match=r"platoons\[0\]\.lane"):
+        scenario(platoon={"lane": 2})
+    with pytest.raises(ScenarioError, match=r"platoons\[0\]\.leader_profile"):
+        scenario(platoon={"leader_profile": "warp"})
+
+
+def test_given_sumocfg_keeps_its_own_additional_files(tmp_path, world_of):
+    net = build_highway(tmp_path, 800.0, 1, two_way=False)
+    extra = tmp_path / "poi.add.xml"
+    extra.write_text('<additional><poi id="marker" x="10" y="10"/></additional>')
+    cfg = tmp_path / "road.sumocfg"
+    cfg.write_text(f'<configuration><input><net-file value="{net.name}"/>'
+                   f'<additional-files value="{extra.name}"/></input></configuration>')
+    s = scenario(world={"sumocfg_file": str(cfg)}, platoon={"edges": ["forward"]})
+    w = world_of(s)
+    state = w.start()
+    assert state.position_m[0, 0] == pytest.approx(100.0)
+    assert "marker" in w._sim.poi.getIDList()
+    assert ET.parse(cfg).find(".//additional-files") is not None
