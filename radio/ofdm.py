@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.fft as sfft
+from numba import njit
 
 from radio.numerology import SYMBOLS_PER_SUBFRAME, GUARD_SYMBOL, Numerology
 
@@ -69,9 +70,25 @@ def check_subframe_samples(samples, numerology: Numerology, what: str = "samples
     if not np.iscomplexobj(a):
         raise ValueError(f"{what} must be complex (I/Q), got dtype {a.dtype}")
     a = np.ascontiguousarray(a, dtype=np.complex64)
-    if not np.isfinite(a.view(np.float32)).all():
+    if not all_finite(a.view(np.float32)):
         raise ValueError(f"{what} contains NaN or infinite values")
     return a
+
+
+# Kernels index slices with provably non-negative indices: numba would otherwise emit a wrap-around
+# select per access, and LLVM vectorises nothing (see radio/coding/_turbo_kernels.py).
+_KERNEL = dict(cache=True, nogil=True, boundscheck=False, error_model="numpy", fastmath=True)
+
+
+@njit(cache=True, nogil=True, boundscheck=False, error_model="numpy", fastmath={"reassoc", "nsz", "contract"})
+def all_finite(xf: np.ndarray) -> bool:
+    """True when no entry of the 1-D float array is NaN or infinite: sum(x * 0) is 0 exactly then, and
+    NaN otherwise (no finite-math flags, so the product is not folded to 0)."""
+    zero = np.zeros(1, xf.dtype)[0]
+    acc = zero
+    for i in range(xf.size):
+        acc += xf[i] * zero
+    return acc == zero
 
 
 def _check_numerology(num: Numerology) -> None:
@@ -101,16 +118,43 @@ class _SlotLayout:
         return slot * self.slot_len + self.cp_first
 
 
-def _rows(x: np.ndarray, first: int, n_rows: int, row_len: int, stride: int) -> np.ndarray:
-    """n_rows windows of row_len samples of the contiguous 1-D x, from sample first, spaced by stride (a view).
+@njit(**_KERNEL)
+def _demod_windows(x, starts, rot, head, out):
+    """out[l, m] = x[starts[l] + m] rot[m] for m < head, and x[starts[l] + m - N] rot[m] after: each FFT
+    window read circularly rotated, its last N - head samples taken from the end of the cyclic prefix."""
+    n = rot.size
+    tail = n - head
+    for l in range(starts.size):
+        s = starts[l]
+        o = out[l]
+        xa = x[s: s + head]
+        for m in range(head):
+            o[m] = xa[m] * rot[m]
+        xb = x[s - tail: s]
+        ob = o[head:]
+        rb = rot[head:]
+        for m in range(tail):
+            ob[m] = xb[m] * rb[m]
 
-    np.ndarray over x's buffer is used instead of as_strided, which costs several microseconds per call.
-    """
-    if first < 0 or first + (n_rows - 1) * stride + row_len > x.shape[0]:
-        raise IndexError("window outside the buffer")
-    item = x.itemsize
-    return np.ndarray((n_rows, row_len), dtype=x.dtype, buffer=x, offset=first * item,
-                      strides=(stride * item, item))
+
+@njit(**_KERNEL)
+def _mod_samples(time, bases, cps, ramp_body, ramp_cp, out):
+    """Symbol l at out[bases[l] - cps[l] .. bases[l] + N): its CP (the body's last cps[l] samples) and
+    body, times the half-subcarrier ramp; ramp_cp[i] is the ramp at m = i - len(ramp_cp) before the body."""
+    n = ramp_body.size
+    n_ramp = ramp_cp.size
+    for l in range(bases.size):
+        b = bases[l]
+        cp = cps[l]
+        src = time[l]
+        body = out[b: b + n]
+        for m in range(n):
+            body[m] = src[m] * ramp_body[m]
+        head = out[b - cp: b]
+        tail = src[n - cp: n]
+        r = ramp_cp[n_ramp - cp: n_ramp]
+        for i in range(cp):
+            head[i] = tail[i] * r[i]
 
 
 class ScFdmaModulator:
@@ -130,8 +174,12 @@ class ScFdmaModulator:
         # CP; it runs through the CP too and is not N-periodic, so the CP is minus the symbol's tail.
         self._ramp_body = np.exp(1j * np.pi * np.arange(n) / n).astype(np.complex64)
         lay = self._layout
-        self._ramp_cp_first = np.exp(1j * np.pi * np.arange(-lay.cp_first, 0) / n).astype(np.complex64)
-        self._ramp_cp = np.exp(1j * np.pi * np.arange(-lay.cp, 0) / n).astype(np.complex64)
+        # exp(j pi m / N) for m = -N_CP,first .. -1; a shorter CP uses the last N_CP entries.
+        self._ramp_cp = np.exp(1j * np.pi * np.arange(-lay.cp_first, 0) / n).astype(np.complex64)
+        sent = [(slot, i) for slot, n_sent in enumerate(_SENT_PER_SLOT) for i in range(n_sent)]
+        self._bases = np.array([lay.body_start(slot) + i * lay.stride for slot, i in sent], dtype=np.int64)
+        self._cps = np.array([lay.cp_first if i == 0 else lay.cp for _, i in sent], dtype=np.int64)
+        self._guard_start = int(self._bases[-1] + n)
 
     def modulate(self, grid) -> np.ndarray:
         """(14, 12 N_RB) resource grid -> (15 N_FFT,) complex64 samples of one subframe."""
@@ -142,24 +190,18 @@ class ScFdmaModulator:
         if not np.issubdtype(g.dtype, np.number):
             raise ValueError(f"grid must be numeric, got dtype {g.dtype}")
         g = np.ascontiguousarray(g, dtype=np.complex64)
-        if not np.isfinite(g.view(np.float32)).all():
+        if not all_finite(g.view(np.float32).reshape(-1)):
             raise ValueError("grid contains NaN or infinite values")
-        lay, half = self._layout, self._half
-        n = lay.n
-        freq = np.zeros((GUARD_SYMBOL, n), dtype=np.complex64)
+        half = self._half
+        n = self._layout.n
+        freq = np.empty((GUARD_SYMBOL, n), dtype=np.complex64)
         freq[:, :half] = g[:GUARD_SYMBOL, half:]       # k - K/2 = 0 .. K/2 - 1 -> bins 0 ..
+        freq[:, half:n - half] = 0
         freq[:, n - half:] = g[:GUARD_SYMBOL, :half]   # k - K/2 = -K/2 .. -1 -> bins N - K/2 ..
         time = sfft.ifft(freq, axis=1, norm="ortho", overwrite_x=True)
-        out = np.zeros(self.numerology.samples_per_subframe, dtype=np.complex64)
-        first = 0
-        for slot, n_sent in enumerate(_SENT_PER_SLOT):
-            sym = time[first:first + n_sent]
-            base = lay.body_start(slot)
-            np.multiply(sym, self._ramp_body, out=_rows(out, base, n_sent, n, lay.stride))
-            np.multiply(sym[0, n - lay.cp_first:], self._ramp_cp_first, out=out[base - lay.cp_first:base])
-            np.multiply(sym[1:, n - lay.cp:], self._ramp_cp,
-                        out=_rows(out, base + lay.stride - lay.cp, n_sent - 1, lay.cp, lay.stride))
-            first += _SYMBOLS_PER_SLOT
+        out = np.empty(self.numerology.samples_per_subframe, dtype=np.complex64)
+        _mod_samples(time, self._bases, self._cps, self._ramp_body, self._ramp_cp, out)
+        out[self._guard_start:] = 0
         return out
 
 
@@ -183,12 +225,15 @@ class ScFdmaDemodulator:
         n, k_total = numerology.n_fft, numerology.n_subcarriers
         self._half = k_total // 2
         self.window_advance = d = int(lay.cp // 4)
-        # Undo the half-subcarrier shift with m = i - d, the sample's position relative to the CP end.
-        self._derotate = np.exp(-1j * np.pi * (np.arange(n) - d) / n).astype(np.complex64)
-        k_signed = np.arange(k_total) - self._half
-        comp = np.exp(2j * np.pi * k_signed * d / n).astype(np.complex64)
-        self._comp_neg = comp[: self._half]
-        self._comp_pos = comp[self._half:]
+        # The window starting d samples before the CP end, with its linear phase exp(j 2 pi k' d / N)
+        # compensated, is the FFT of the window from the CP end circularly rotated by d: samples
+        # m < N - d from the body, the last d from the CP's end. The half-subcarrier shift is undone
+        # with exp(-j pi m / N), m the sample's position relative to the CP end (negative in the CP).
+        m = np.arange(n)
+        m = np.where(m < n - d, m, m - n)
+        self._derotate = np.exp(-1j * np.pi * m / n).astype(np.complex64)
+        self._starts = np.array([lay.body_start(slot) + i * lay.stride
+                                 for slot, n_sent in enumerate(_SENT_PER_SLOT) for i in range(n_sent)], dtype=np.int64)
         total = numerology.samples_per_subframe
         last_window_end = lay.body_start(1) - d + (_SENT_PER_SLOT[1] - 1) * lay.stride + n
         # The data symbols 0..12 must lie inside the subframe's samples, so a transmitter may arrive up to
@@ -207,17 +252,16 @@ class ScFdmaDemodulator:
             raise ValueError(
                 f"timing_offset must be in {self.min_timing_offset}..{self.max_timing_offset} samples "
                 f"(data symbols inside the subframe), got {tau}")
-        lay, half = self._layout, self._half
-        n = lay.n
+        return self._demodulate(x, tau)
+
+    def _demodulate(self, x: np.ndarray, tau: int = 0) -> np.ndarray:
+        """demodulate() of samples already validated (check_subframe_samples) and an offset in range."""
+        half, n = self._half, self._layout.n
         win = np.empty((GUARD_SYMBOL, n), dtype=np.complex64)
-        first = 0
-        for slot, n_sent in enumerate(_SENT_PER_SLOT):
-            start = lay.body_start(slot) - self.window_advance + tau
-            np.multiply(_rows(x, start, n_sent, n, lay.stride), self._derotate, out=win[first:first + n_sent])
-            first += n_sent
+        _demod_windows(x, self._starts + tau if tau else self._starts, self._derotate, n - self.window_advance, win)
         spec = sfft.fft(win, axis=1, norm="ortho", overwrite_x=True)
-        out = np.empty((SYMBOLS_PER_SUBFRAME, num.n_subcarriers), dtype=np.complex64)
-        np.multiply(spec[:, n - half:], self._comp_neg, out=out[:GUARD_SYMBOL, :half])
-        np.multiply(spec[:, :half], self._comp_pos, out=out[:GUARD_SYMBOL, half:])
+        out = np.empty((SYMBOLS_PER_SUBFRAME, self.numerology.n_subcarriers), dtype=np.complex64)
+        out[:GUARD_SYMBOL, :half] = spec[:, n - half:]
+        out[:GUARD_SYMBOL, half:] = spec[:, :half]
         out[GUARD_SYMBOL] = 0
         return out

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from radio.numerology import NUMEROLOGY_10MHZ, NUMEROLOGY_20MHZ, Numerology
-from radio.ofdm import ScFdmaDemodulator, ScFdmaModulator, transform_deprecode, transform_precode
+from radio.ofdm import ScFdmaDemodulator, ScFdmaModulator, all_finite, transform_deprecode, transform_precode
 
 NUMEROLOGIES = [NUMEROLOGY_20MHZ, NUMEROLOGY_10MHZ]
 
@@ -207,3 +207,33 @@ def test_unsupported_numerology_is_rejected():
         ScFdmaModulator(Numerology(n_rb=100, n_fft=1024))
     with pytest.raises(ValueError):
         ScFdmaDemodulator("20 MHz")
+
+
+@pytest.mark.parametrize("num", NUMEROLOGIES, ids=["20MHz", "10MHz"])
+@pytest.mark.parametrize("tau", [0, 3, -20])
+def test_demodulator_equals_the_advanced_window_fft(num, tau):
+    """Any samples, not only a modulated grid: the FFT of each window starting N_CP/4 before the CP end,
+    half-subcarrier shift undone, times the window-advance compensation exp(j 2 pi k' d / N)."""
+    rng = np.random.default_rng(8)
+    n, k_total = num.n_fft, num.n_subcarriers
+    x = (rng.standard_normal(15 * n) + 1j * rng.standard_normal(15 * n)).astype(np.complex64)
+    d = num.cp_length(1) // 4
+    k = np.arange(k_total) - k_total // 2
+    back = ScFdmaDemodulator(num).demodulate(x, timing_offset=tau)
+    for l in range(13):
+        start = num.symbol_start(l) + num.cp_length(l) - d + tau
+        m = np.arange(n)
+        spec = np.fft.fft(x[start:start + n].astype(np.complex128) * np.exp(-1j * np.pi * (m - d) / n), norm="ortho")
+        np.testing.assert_allclose(back[l], spec[k % n] * np.exp(2j * np.pi * k * d / n), atol=2e-5)
+    assert np.all(back[13] == 0)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_all_finite(dtype):
+    x = np.random.default_rng(9).standard_normal(1001).astype(dtype) * 1e30
+    assert all_finite(x) and all_finite(x[:0])
+    for value in (np.nan, np.inf, -np.inf):
+        for i in (0, 500, 1000):
+            y = x.copy()
+            y[i] = value
+            assert not all_finite(y)
