@@ -34,12 +34,6 @@ def _check_scheme(scheme: str) -> int:
 
 _LEVELS = {s: _pam_levels(q // 2) / _NORMALISATION[s] for s, q in BITS_PER_SYMBOL.items()}
 _LEVELS32 = {s: levels.astype(np.float32) for s, levels in _LEVELS.items()}
-# For each bit within a dimension, which PAM levels have that bit equal to 0.
-_ZERO_MASKS = {
-    s: ((np.arange(1 << (q // 2))[:, None] >> np.arange(q // 2 - 1, -1, -1)) & 1).T == 0
-    for s, q in BITS_PER_SYMBOL.items()
-}
-
 
 
 def modulate(bits, scheme: str) -> np.ndarray:
@@ -66,41 +60,96 @@ def _map(bits: np.ndarray, half: int, levels: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
-def _max_log(y: np.ndarray, inv_nv: np.ndarray, step: float, nearest0: np.ndarray, nearest1: np.ndarray) -> np.ndarray:
-    # Levels sit at odd multiples of `step`, so the level nearest to u = y / step among those whose bit
-    # is 0 (or 1) only changes at integer u: one table lookup per unit cell gives both minimisers.
-    n, half, n_cells = y.size, nearest0.shape[0], nearest0.shape[1]
-    offset = n_cells // 2
-    out = np.empty(n * 2 * half, dtype=np.float32)
-    for i in range(n):
-        for dim in range(2):
-            component = y[i].real if dim == 0 else y[i].imag
-            cell = min(max(int(np.floor(component / step)) + offset, 0), n_cells - 1)
-            for bit in range(half):
-                d0 = component - nearest0[bit, cell]
-                d1 = component - nearest1[bit, cell]
-                out[i * 2 * half + 2 * bit + dim] = (d1 * d1 - d0 * d0) * inv_nv[i]
+_LLR_KERNEL = dict(cache=True, nogil=True, boundscheck=False, error_model="numpy", fastmath=True)
+
+
+@njit(**_LLR_KERNEL, inline="always")
+def _pam_llrs(u, half):
+    """Max-log (d1^2 - d0^2) / step^2 of the `half` bits of one dimension at u = y / step, for the Gray
+    PAM whose levels sit at the odd multiples of step (_pam_levels): d0 and d1 are the distances to the
+    nearest level with the bit 0 and with it 1. Piecewise linear, with kinks at even multiples of step
+    where a nearest level changes:
+    - sign bit (0: positive): 4|u| plus 4 (|u| - t) past each threshold t = 2, 4, .. 2^half - 2, signed as u;
+    - 16QAM magnitude bit (0: |x| = 1): 8 - 4|u|;
+    - 64QAM first magnitude bit (0: |x| in 1, 3): 16 - 4|u| + 4 max(2 - |u|, 0) - 4 max(|u| - 6, 0);
+    - 64QAM second magnitude bit (0: |x| in 3, 5): 8 - 4 ||u| - 4|.
+    Returns three values; those past `half` are unused."""
+    v = abs(u)
+    if half == 1:
+        return 4.0 * u, 0.0, 0.0
+    if half == 2:
+        g = 4.0 * v + 4.0 * max(v - 2.0, 0.0)
+        return (g if u >= 0 else -g), 8.0 - 4.0 * v, 0.0
+    g = 4.0 * v + 4.0 * max(v - 2.0, 0.0) + 4.0 * max(v - 4.0, 0.0) + 4.0 * max(v - 6.0, 0.0)
+    return ((g if u >= 0 else -g), 16.0 - 4.0 * v + 4.0 * max(2.0 - v, 0.0) - 4.0 * max(v - 6.0, 0.0),
+            8.0 - 4.0 * abs(v - 4.0))
+
+
+@njit(**_LLR_KERNEL, inline="always")
+def _llr_rows(y, inv_nv, inv_step, step2, half, out):
+    # inv_nv is (n_rows, 1): one inverse noise variance per row, or (n_rows, M): one per symbol.
+    n_rows, m = y.shape
+    q = 2 * half
+    wide = inv_nv.shape[1] > 1
+    for r in range(n_rows):
+        row = y[r]
+        nv_row = inv_nv[r]
+        o = out[r * m * q: (r + 1) * m * q]
+        for i in range(m):
+            w = (nv_row[i] if wide else nv_row[0]) * step2
+            a0, a1, a2 = _pam_llrs(row[i].real * inv_step, half)
+            b0, b1, b2 = _pam_llrs(row[i].imag * inv_step, half)
+            o[q * i] = np.float32(a0 * w)
+            o[q * i + 1] = np.float32(b0 * w)
+            if half > 1:
+                o[q * i + 2] = np.float32(a1 * w)
+                o[q * i + 3] = np.float32(b1 * w)
+            if half > 2:
+                o[q * i + 4] = np.float32(a2 * w)
+                o[q * i + 5] = np.float32(b2 * w)
+
+
+@njit(**_LLR_KERNEL)
+def _scatter_add(llr, slot, sign, out):
+    for j in range(llr.size):
+        out[slot[j]] += llr[j] * sign[j]
+
+
+@njit(**_LLR_KERNEL)
+def _max_log_rows(y, inv_nv, inv_step, step2, half, out):
+    # Each branch inlines the loop with a constant `half`: no per-bit branching left in it.
+    if half == 1:
+        _llr_rows(y, inv_nv, inv_step, step2, 1, out)
+    elif half == 2:
+        _llr_rows(y, inv_nv, inv_step, step2, 2, out)
+    else:
+        _llr_rows(y, inv_nv, inv_step, step2, 3, out)
+
+
+@njit(**_LLR_KERNEL)
+def _max_log_scatter(y, inv_nv, inv_step, step2, half, slot, sign, out):
+    """_max_log of the rows of y (n_rows, M), row r with inverse noise variance inv_nv[r], LLR j (in
+    the order demodulate returns them) multiplied by sign[j] and added into out[slot[j]]. Two passes
+    (contiguous LLRs, then the scatter) run faster than one that interleaves them."""
+    llr = np.empty(y.size * 2 * half, dtype=np.float32)
+    _max_log_rows(y, inv_nv, inv_step, step2, half, llr)
+    _scatter_add(llr, slot, sign, out)
+
+
+def _max_log(y, inv_nv, inv_step, step2, half):
+    """LLRs of the symbols y (1-D) with inverse noise variance inv_nv (float32): one, or one per symbol."""
+    out = np.empty(y.size * 2 * half, dtype=np.float32)
+    _max_log_rows(y.reshape(1, -1), inv_nv.reshape(1, -1), inv_step, step2, half, out)
     return out
 
 
-def _nearest_tables(scheme: str) -> tuple[float, np.ndarray, np.ndarray]:
-    """Per bit and unit cell of y/step, the nearest level with that bit 0 and with it 1."""
-    levels, masks = _LEVELS[scheme], _ZERO_MASKS[scheme]
-    step = float(np.min(np.abs(levels)))
-    n_cells = 2 * levels.size
-    centres = (np.arange(n_cells) - n_cells // 2 + 0.5) * step
-    tables = []
-    for wanted in (True, False):
-        table = np.empty((masks.shape[0], n_cells))
-        for bit, mask in enumerate(masks):
-            candidates = levels[mask == wanted]
-            table[bit] = candidates[np.argmin(np.abs(centres[:, None] - candidates[None, :]), axis=1)]
-        tables.append(table)
-    return step, tables[0], tables[1]
+def _step(scheme: str) -> tuple[float, float, int]:
+    """1 / step, step^2 and bits per dimension: the PAM levels are the odd multiples of step."""
+    step = float(np.min(np.abs(_LEVELS[scheme])))
+    return 1.0 / step, step * step, BITS_PER_SYMBOL[scheme] // 2
 
 
-_NEAREST = {s: _nearest_tables(s) for s in BITS_PER_SYMBOL}
+_STEP = {s: _step(s) for s in BITS_PER_SYMBOL}
 
 
 def demodulate(symbols, scheme: str, noise_var) -> np.ndarray:
@@ -111,5 +160,33 @@ def demodulate(symbols, scheme: str, noise_var) -> np.ndarray:
     nv = np.asarray(noise_var, dtype=np.float64)
     if np.any(nv <= 0):
         raise ValueError("noise_var must be positive")
-    inv_nv = np.ascontiguousarray(np.broadcast_to(1.0 / nv, y.shape), dtype=np.float32)
-    return _max_log(y, inv_nv, *_NEAREST[scheme])
+    inv_nv = (1.0 / nv).astype(np.float32)
+    inv_nv = inv_nv.reshape(1, 1) if inv_nv.size == 1 else np.ascontiguousarray(np.broadcast_to(inv_nv, y.shape))
+    return _max_log(y, inv_nv, *_STEP[scheme])
+
+
+def demodulate_scatter(symbols: np.ndarray, scheme: str, noise_var: np.ndarray, slot: np.ndarray,
+                       sign: np.ndarray, out: np.ndarray) -> None:
+    """Soft demapping fused with the fixed permutations after it: the max-log LLRs of `demodulate` for
+    symbols (n_rows, M) with one noise variance per row, LLR j multiplied by sign[j] (descrambling)
+    and added into out[slot[j]] (deinterleaving, rate recovery, soft combining of repetitions).
+    Exactly demodulate's float32 LLRs; slot and sign hold one entry per LLR, out is float32 or float64."""
+    _check_scheme(scheme)
+    y = np.asarray(symbols)
+    nv = np.asarray(noise_var, dtype=np.float64)
+    if y.ndim != 2 or nv.shape != (y.shape[0],):
+        raise ValueError(f"symbols must be (n_rows, M) with one noise variance per row, got {y.shape} and {nv.shape}")
+    if np.any(nv <= 0):
+        raise ValueError("noise_var must be positive")
+    n_llr = y.size * BITS_PER_SYMBOL[scheme]
+    if slot.shape != (n_llr,) or sign.shape != (n_llr,) or out.dtype not in (np.float32, np.float64):
+        raise ValueError(f"slot and sign need {n_llr} entries and out must be float32 or float64")
+    _max_log_scatter(y.astype(np.complex64, copy=False), (1.0 / nv).astype(np.float32)[:, None], *_STEP[scheme],
+                     slot, sign, out)
+
+
+def soft_scatter_checked(y: np.ndarray, inv_nv: np.ndarray, scheme: str, slot: np.ndarray, sign: np.ndarray,
+                         out: np.ndarray) -> None:
+    """demodulate_scatter without the checks, for callers that hold arrays of the right shapes and
+    dtypes: y (n_rows, M) complex64, inv_nv (n_rows, 1) float32 inverse noise variances, out float."""
+    _max_log_scatter(y, inv_nv, *_STEP[scheme], slot, sign, out)

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 from scipy.special import erfc
 
-from radio.modulation import BITS_PER_SYMBOL, demodulate, modulate
+from radio.modulation import BITS_PER_SYMBOL, demodulate, demodulate_scatter, modulate
 from radio.theory import gray_qam_ber
 
 
@@ -89,3 +89,39 @@ def test_llrs_equal_the_max_log_definition(scheme):
         [np.min(np.where(patterns[:, b] == 1, d, np.inf), 1) - np.min(np.where(patterns[:, b] == 0, d, np.inf), 1)
          for b in range(q)], axis=1).reshape(-1) / 0.3
     np.testing.assert_allclose(demodulate(y, scheme, 0.3), expected, rtol=1e-5, atol=1e-4)
+
+
+@pytest.mark.parametrize("scheme", BITS_PER_SYMBOL)
+@pytest.mark.parametrize("out_dtype", [np.float32, np.float64])
+def test_demodulate_scatter_is_demodulate_then_sign_and_scatter_add(scheme, out_dtype):
+    q = BITS_PER_SYMBOL[scheme]
+    rng = np.random.default_rng(4)
+    y = (1.2 * (rng.standard_normal((9, 36)) + 1j * rng.standard_normal((9, 36)))).astype(np.complex64)
+    nv = rng.uniform(0.05, 2.0, 9)
+    n = y.size * q
+    slot = rng.integers(0, n // 2, n)  # repeated slots: their LLRs are summed
+    sign = rng.choice([-1.0, 1.0], n).astype(np.float32)
+    out = np.full(n // 2, 0.25, dtype=out_dtype)
+    demodulate_scatter(y, scheme, nv, slot, sign, out)
+    llr = demodulate(y.reshape(-1), scheme, np.repeat(nv, 36)) * sign
+    expected = np.full(n // 2, 0.25) + np.bincount(slot, weights=llr.astype(np.float64), minlength=n // 2)
+    np.testing.assert_allclose(out, expected, rtol=1e-5, atol=1e-4)
+    with pytest.raises(ValueError):
+        demodulate_scatter(y, scheme, nv[:8], slot, sign, out)
+    with pytest.raises(ValueError):
+        demodulate_scatter(y, scheme, -nv, slot, sign, out)
+
+
+@pytest.mark.parametrize("scheme", BITS_PER_SYMBOL)
+def test_llrs_are_max_log_on_a_fine_grid_through_every_kink(scheme):
+    """The closed-form LLRs against the definition along both axes, across and beyond the constellation."""
+    q = BITS_PER_SYMBOL[scheme]
+    u = np.linspace(-1.6, 1.6, 3201)
+    y = np.concatenate([u + 0.1j, 0.1 - 1j * u])
+    patterns = ((np.arange(2**q)[:, None] >> np.arange(q - 1, -1, -1)) & 1).astype(np.uint8)
+    points = modulate(patterns.reshape(-1), scheme).astype(complex)
+    d = np.abs(y[:, None] - points[None, :]) ** 2
+    expected = np.stack(
+        [np.min(np.where(patterns[:, b] == 1, d, np.inf), 1) - np.min(np.where(patterns[:, b] == 0, d, np.inf), 1)
+         for b in range(q)], axis=1).reshape(-1) / 0.7
+    np.testing.assert_allclose(demodulate(y, scheme, 0.7), expected, rtol=1e-5, atol=1e-4)
