@@ -91,3 +91,22 @@ def check(bits, kind: str) -> bool:
     if b.size < length:
         raise ValueError(f"a CRC{kind} block needs at least {length} bits, got {b.size}")
     return crc(b, kind) == 0
+
+
+def remainder_checked(bits: np.ndarray, kind: str) -> int:
+    """The remainder crc() computes, for a contiguous uint8 0/1 array the caller vouches for (no checks)."""
+    length, poly = _POLYNOMIALS[kind]
+    return int(_remainder(bits, _TABLES[kind], length, poly))
+
+
+def bits_value(bits: np.ndarray) -> int:
+    """The integer whose binary digits, most significant first, are the 0/1 array `bits` (up to 63)."""
+    return int(_bits_value(np.ascontiguousarray(bits, dtype=np.uint8)))
+
+
+@njit(cache=True)
+def _bits_value(bits: np.ndarray) -> int:
+    value = 0
+    for b in bits:
+        value = (value << 1) | int(b)
+    return value

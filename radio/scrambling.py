@@ -77,3 +77,8 @@ def scramble(bits: np.ndarray, c_init: int) -> np.ndarray:
 def descramble_llr(llr: np.ndarray, c_init: int) -> np.ndarray:
     """Undo scrambling on LLRs: a scrambling bit of 1 flips the sign."""
     return llr * _sequence(c_init, len(llr))[1]
+
+
+def descrambling_signs(c_init: int, n: int) -> np.ndarray:
+    """1 - 2 c(i), i < n, as read-only float32: descrambling LLRs is multiplying them by it (cached)."""
+    return _sequence(c_init, n)[1]

@@ -35,6 +35,8 @@ from llvmlite import ir
 from numba import njit, types
 from numba.extending import intrinsic
 
+from radio.crc import _remainder
+
 LANES = 16  # windows decoded side by side, one per SIMD lane
 
 
@@ -566,3 +568,16 @@ def decode16(llr, tab, rows, lanes, out_pos, n_win, guard, snum, iterations):
     ws1, ws2, ext1, ext2, nii1, nii2 = init16(llr, tab, n_win, guard)
     iterate16(ws1, ws2, ext1, ext2, nii1, nii2, tab, rows, lanes, n_win, guard, snum, iterations, False)
     return decide16(ws2, ext2, out_pos, n_win, guard)
+
+
+@njit(**_PLAIN)
+def decode16_crc(llr, tab, rows, lanes, out_pos, n_win, guard, snum, iterations, crc_table, crc_len, crc_poly):
+    """decode16 stopping after the first iteration whose hard decisions pass the CRC (crc_table,
+    crc_len, crc_poly of radio.crc): (bits, iterations run, CRC passed)."""
+    ws1, ws2, ext1, ext2, nii1, nii2 = init16(llr, tab, n_win, guard)
+    for it in range(1, iterations + 1):
+        iterate16(ws1, ws2, ext1, ext2, nii1, nii2, tab, rows, lanes, n_win, guard, snum, 1, True)
+        bits = decide16(ws2, ext2, out_pos, n_win, guard)
+        if _remainder(bits, crc_table, crc_len, crc_poly) == 0:
+            return bits, it, True
+    return bits, iterations, False

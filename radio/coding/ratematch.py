@@ -125,6 +125,13 @@ def _conv_map(d_len: int, e: int) -> np.ndarray:
     return _selection(conv_circular_buffer(d_len), 0, e)
 
 
+def turbo_rate_map(d_len: int, e: int, rv: int, filler: int = 0, n_cb: int | None = None) -> np.ndarray:
+    """For each of the E rate-matched bits, its flat index into the (3, D) turbo streams (36.212 §5.1.4.1):
+    what turbo_rate_recover sums into, for callers that fuse it with other fixed permutations."""
+    d_len = _check_len(d_len)
+    return _turbo_map(d_len, _check_e(e), rv, filler, _check_ncb(d_len, n_cb))
+
+
 def conv_rate_map(d_len: int, e: int) -> np.ndarray:
     """For each of the E rate-matched bits, its flat index into the (3, D) streams (36.212 §5.1.4.2):
     what conv_rate_recover sums into, for callers that fuse it with other fixed permutations."""

@@ -28,6 +28,7 @@ from functools import cache
 
 import numpy as np
 
+from radio import crc as _crc
 from radio.coding import _turbo_kernels as _k
 from radio.tables import qpp_block_sizes, qpp_parameters
 
@@ -204,6 +205,30 @@ def decode_with_iterations(
         if it == iterations or early_stop(bits):
             return bits, it
     raise AssertionError("unreachable")
+
+
+def decode_crc(
+    llr,
+    kind: str,
+    iterations: int = 8,
+    algorithm: str = "maxlog",
+    scaling: float = 0.75,
+) -> tuple[np.ndarray, int, bool]:
+    """decode_with_iterations with early_stop = the CRC check of the hard decisions (radio.crc kind,
+    e.g. "24B" for a code block): (K bits, iterations run, CRC passed). The max-log decoder runs the
+    whole loop, CRC included, in one compiled call."""
+    arr, k = _check_llr(llr)
+    iterations = _check_iterations(iterations)
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
+    length, poly = _crc._spec(kind)
+    if algorithm == "logmap":
+        bits, it = _decode_plain(arr, k, iterations, 1.0, True, lambda b: _crc.remainder_checked(b, kind) == 0)
+        return bits, it, _crc.remainder_checked(bits, kind) == 0
+    tab, rows, lanes, out_pos, n_win, guard = _windows(k)
+    bits, it, ok = _k.decode16_crc(arr, tab, rows, lanes, out_pos, n_win, guard, _scaling_num(scaling), iterations,
+                                   _crc._TABLES[kind], length, poly)
+    return bits, int(it), bool(ok)
 
 
 def decode(

@@ -52,3 +52,13 @@ def test_bad_input():
         crc.crc([0, 2], "16")
     with pytest.raises(ValueError, match="at least"):
         crc.check([0, 1], "24A")
+
+
+@pytest.mark.parametrize("kind", ["24A", "24B", "16", "8"])
+def test_unchecked_remainder_and_parity_value(kind):
+    rng = np.random.default_rng(7)
+    bits = rng.integers(0, 2, 333).astype(np.uint8)
+    assert crc.remainder_checked(bits, kind) == crc.crc(bits, kind)
+    block = crc.attach(bits, kind)
+    assert crc.remainder_checked(block, kind) == 0
+    assert crc.bits_value(block[bits.size:]) == crc.crc(bits, kind)

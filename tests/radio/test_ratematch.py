@@ -290,3 +290,15 @@ def test_code_block_lengths():
         rm.code_block_lengths(1921, 1, 2)
     with pytest.raises(ValueError):
         rm.code_block_lengths(1920, 0, 2)
+
+
+@pytest.mark.parametrize("D,E,rv,F", [(44, 100, 0, 0), (44, 300, 2, 4), (6148, 7000, 1, 0), (1060, 5000, 3, 12)])
+def test_turbo_rate_map_is_what_rate_recovery_sums_into(D, E, rv, F):
+    rng = np.random.default_rng(D + E)
+    llr = rng.standard_normal(E)
+    idx = rm.turbo_rate_map(D, E, rv, F)
+    expected = np.bincount(idx, weights=llr, minlength=3 * D).reshape(3, D)
+    expected[:2, :F] = rm.FILLER_LLR
+    np.testing.assert_allclose(rm.turbo_rate_recover(llr, D, rv, F), expected)
+    d = rng.integers(0, 2, (3, D)).astype(np.uint8)
+    np.testing.assert_array_equal(rm.turbo_rate_match(d, E, rv, F), d.reshape(-1)[idx])

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from radio.scrambling import descramble_llr, gold, scramble
+from radio.scrambling import descramble_llr, descrambling_signs, gold, scramble
 
 
 def direct_gold(c_init, n):
@@ -33,3 +33,10 @@ def test_bad_input():
         gold(2**31, 10)
     with pytest.raises(ValueError, match="n must"):
         gold(1, -1)
+
+
+def test_descrambling_signs():
+    c_init = 4321 * 2**14 + 3 * 2**9 + 510
+    sign = descrambling_signs(c_init, 5000)
+    assert sign.dtype == np.float32 and not sign.flags.writeable
+    np.testing.assert_array_equal(sign, 1.0 - 2.0 * direct_gold(c_init, 5000))

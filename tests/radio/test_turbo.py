@@ -232,6 +232,21 @@ def test_early_stop_on_crc():
     assert n < 5
 
 
+@pytest.mark.parametrize("algorithm", ["maxlog", "logmap"])
+def test_decode_crc_equals_early_stop_on_the_crc_check(algorithm):
+    rng = np.random.default_rng(5)
+    k = 2048
+    c = crc.attach(rng.integers(0, 2, k - 24).astype(np.uint8), "24B")
+    llr = bpsk_llr(turbo.encode(c), 1.5, rng)
+    expected, used = turbo.decode_with_iterations(llr, 8, algorithm, early_stop=lambda b: crc.check(b, "24B"))
+    bits, it, ok = turbo.decode_crc(llr.astype(np.float32), "24B", 8, algorithm)
+    assert ok and it == used and np.array_equal(bits, expected) and np.array_equal(bits, c)
+    # Hopeless input: every iteration runs, the CRC fails, the bits are those of the last iteration.
+    noise = rng.normal(0.0, 1.0, llr.shape)
+    bits, it, ok = turbo.decode_crc(noise, "24B", 3, algorithm)
+    assert not ok and it == 3 and np.array_equal(bits, turbo.decode(noise, 3, algorithm))
+
+
 def test_decoder_rejects_bad_input():
     llr = np.zeros((3, 44))
     with pytest.raises(ValueError, match="shape"):
