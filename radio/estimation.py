@@ -26,6 +26,7 @@ from scipy.signal.windows import dpss
 
 from radio.dmrs import base_sequence, pscch_dmrs, pssch_dmrs  # noqa: F401  (re-exported)
 from radio.numerology import (
+    DATA_SYMBOLS,
     DMRS_SYMBOLS,
     GUARD_SYMBOL,
     NUMEROLOGY_20MHZ,
@@ -243,113 +244,187 @@ def estimate_channel(rx_dmrs, ref_dmrs, *, delay_window: tuple[float, float] = D
     lo, hi = (float(v) for v in delay_window)
     if not (math.isfinite(lo) and math.isfinite(hi) and -0.5 < lo < hi < 0.5):
         raise ValueError(f"delay_window must be (lo, hi) with -0.5 < lo < hi < 0.5 (units of T_u), got {delay_window}")
-    m = rx.shape[1]
-    centre, half_width = 0.5 * (lo + hi), 0.5 * (hi - lo)
-    basis_t, ratios = _dpss_basis_t(m, round(half_width, 12)), _dpss_basis(m, round(half_width, 12))[1]
-    # Shift the delay window to be centred on zero so the real DPSS basis applies.
-    centring = _centring(m, round(centre, 12))
+    plan = _plan(rx.shape[1], round(0.5 * (lo + hi), 12), round(0.5 * (hi - lo), 12))
     h, h_dmrs, noise_var, signal_power, cfo_hz = _estimate_kernel(
-        np.ascontiguousarray(rx, dtype=np.complex128), np.ascontiguousarray(ref, dtype=np.complex128), centring,
-        basis_t, ratios, half_width, _TIME_MODELS, _FIT_PROJECTORS, SYMBOL_TIME_S, _DMRS_TIME_S, DMRS_SPACING_S,
-        track_rotation, _FIT_TOLERANCE, _NOISE_FLOOR_REL, _TINY)
+        rx, ref, *plan, track_rotation, _ALL_SYMBOLS)
     return ChannelEstimate(h=h, h_dmrs=h_dmrs, noise_var=noise_var, rsrp=signal_power, cfo_hz=cfo_hz)
 
 
-@njit(cache=True, fastmath=True)
+_ALL_SYMBOLS = np.arange(SYMBOLS_PER_SUBFRAME)
+_DATA_ROWS = np.array(DATA_SYMBOLS)
+_DMRS_ROWS = slice(DMRS_SYMBOLS[0], DMRS_SYMBOLS[-1] + 1, DMRS_SYMBOLS[1] - DMRS_SYMBOLS[0])
+assert tuple(range(SYMBOLS_PER_SUBFRAME)[_DMRS_ROWS]) == DMRS_SYMBOLS
+
+
+@lru_cache(maxsize=128)
+def _plan(m: int, centre: float, half_width: float) -> tuple:
+    """The estimation kernel's constant arguments for M subcarriers and a delay window."""
+    basis_t, ratios = _dpss_basis_t(m, half_width), _dpss_basis(m, half_width)[1]
+    # Shift the delay window to be centred on zero so the real DPSS basis applies.
+    return (_centring(m, centre), basis_t, ratios, half_width, _TIME_MODELS, _FIT_PROJECTORS, SYMBOL_TIME_S,
+            _DMRS_TIME_S, DMRS_SPACING_S, _FIT_TOLERANCE, _NOISE_FLOOR_REL, _TINY)
+
+
+def estimate_data_channel(grid: np.ndarray, first: int, ref_dmrs: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """The receiver's estimate_channel of the allocation at subcarriers first .. first + M of a
+    demodulated grid (14, K) with the default delay window: (h on the 9 data symbols, noise_var,
+    rsrp), read from the grid without copies. No validation: the demodulator's grid is finite and the
+    cached DMRS tables are unit-modulus."""
+    m = ref_dmrs.shape[1]
+    h, _, noise_var, signal_power, _ = _estimate_kernel(
+        grid[_DMRS_ROWS, first:first + m], ref_dmrs, *_default_plan(m), True, _DATA_ROWS)
+    return h, noise_var, signal_power
+
+
+@lru_cache(maxsize=128)
+def _default_plan(m: int) -> tuple:
+    lo, hi = DEFAULT_DELAY_WINDOW
+    return _plan(m, round(0.5 * (lo + hi), 12), round(0.5 * (hi - lo), 12))
+
+
+@njit(cache=True, fastmath=True, nogil=True, error_model="numpy", boundscheck=False)
 def _estimate_kernel(rx, ref, centring, basis_t, ratios, half_width, time_models, fit_projectors, symbol_times,
-                     dmrs_times, dmrs_spacing, track_rotation, fit_tolerance, noise_floor_rel, tiny):
+                     dmrs_times, dmrs_spacing, fit_tolerance, noise_floor_rel, tiny, track_rotation, rows):
     """estimate_channel's arithmetic in one pass (numba: the allocation-sized arrays are small and the
-    numpy version spent most of its time between calls)."""
+    numpy version spent most of its time between calls), h computed on the symbols `rows`.
+
+    Everything between the projection and the reconstruction runs on the K DPSS coefficients: the
+    basis is orthonormal and the centring unit-modulus, so inner products and energies of smoothed
+    estimates equal those of their coefficients. The M-long loops keep real and imaginary parts apart
+    and handle the 4 DMRS symbols together, so that LLVM vectorises them and loads each basis row once."""
     n_dmrs, m = rx.shape
+    assert n_dmrs == 4
     k = basis_t.shape[0]
-    hb = np.empty((n_dmrs, m), dtype=np.complex128)
+    # LS estimate, centred: rows 0-3 real parts, rows 4-7 imaginary parts of the 4 DMRS symbols.
+    hb = np.empty((8, m))
     ls_energy = 0.0
-    for s in range(n_dmrs):
+    for s in range(4):
+        rx_s, ref_s, hr, hi = rx[s], ref[s], hb[s], hb[4 + s]
         for i in range(m):
-            v = rx[s, i] * np.conj(ref[s, i]) * centring[i]
-            hb[s, i] = v
+            v = np.complex128(rx_s[i]) * np.conj(np.complex128(ref_s[i])) * centring[i]
+            hr[i] = v.real
+            hi[i] = v.imag
             ls_energy += v.real * v.real + v.imag * v.imag
-    # The two projections run over contiguous rows of the transposed basis, split into real and
-    # imaginary parts, so LLVM vectorises them.
-    hb_re, hb_im = hb.real.copy(), hb.imag.copy()
-    coef = np.empty((n_dmrs, k), dtype=np.complex128)
-    for s in range(n_dmrs):
-        for j in range(k):
-            acc_re = 0.0
-            acc_im = 0.0
-            for i in range(m):
-                acc_re += hb_re[s, i] * basis_t[j, i]
-                acc_im += hb_im[s, i] * basis_t[j, i]
-            coef[s, j] = complex(acc_re, acc_im)
+    c = _project8(hb, basis_t)
     kept_energy = 0.0
-    for s in range(n_dmrs):
+    for r in range(8):
         for j in range(k):
-            kept_energy += coef[s, j].real ** 2 + coef[s, j].imag ** 2
+            kept_energy += c[r, j] * c[r, j]
     mean_power = ls_energy / (n_dmrs * m)
     floor = max(noise_floor_rel * mean_power, tiny)
     noise_var = max((ls_energy - kept_energy) / (n_dmrs * (m - k)), floor) if m > k else floor
     signal_power = max(mean_power - noise_var, 0.0)
     # Eigenvalues of a uniform-PDP channel covariance over the window: P_h * ratio_i / (2 W).
-    weights = np.empty(k)
     weight_energy = 0.0
     for j in range(k):
         mu = signal_power * ratios[j] / (2.0 * half_width)
-        weights[j] = mu / (mu + noise_var)
-        weight_energy += weights[j] ** 2
-    h_dmrs = np.empty((n_dmrs, m), dtype=np.complex128)
-    out_re = np.empty(m)
-    out_im = np.empty(m)
-    for s in range(n_dmrs):
-        out_re[:] = 0.0
-        out_im[:] = 0.0
-        for j in range(k):
-            c_re = coef[s, j].real * weights[j]
-            c_im = coef[s, j].imag * weights[j]
-            for i in range(m):
-                out_re[i] += c_re * basis_t[j, i]
-                out_im[i] += c_im * basis_t[j, i]
-        for i in range(m):
-            h_dmrs[s, i] = complex(out_re[i], out_im[i]) * np.conj(centring[i])
+        w = mu / (mu + noise_var)
+        weight_energy += w * w
+        for r in range(8):
+            c[r, j] *= w
     cfo_hz = 0.0
     if track_rotation:
         corr = 0j
         for s in range(1, n_dmrs):
-            for i in range(m):
-                corr += h_dmrs[s, i] * np.conj(h_dmrs[s - 1, i])
+            for j in range(k):
+                corr += complex(c[s, j], c[4 + s, j]) * complex(c[s - 1, j], -c[3 + s, j])
         if corr != 0:
             cfo_hz = np.angle(corr) / (2.0 * np.pi * dmrs_spacing)
     # Time model: the lowest polynomial degree whose fit residual estimation noise explains.
-    derotated = np.empty((n_dmrs, m), dtype=np.complex128)
+    d = np.empty((n_dmrs, k), dtype=np.complex128)
     for s in range(n_dmrs):
         phase = np.exp(-2j * np.pi * cfo_hz * dmrs_times[s])
-        for i in range(m):
-            derotated[s, i] = h_dmrs[s, i] * phase
+        for j in range(k):
+            d[s, j] = complex(c[s, j], c[4 + s, j]) * phase
     model = fit_projectors.shape[0]
     noise_per_symbol = noise_var * weight_energy
     for degree in range(fit_projectors.shape[0]):
         energy = 0.0
         for s in range(n_dmrs):
-            for i in range(m):
+            for j in range(k):
                 fit = 0j
                 for t in range(n_dmrs):
-                    fit += fit_projectors[degree, s, t] * derotated[t, i]
-                r = derotated[s, i] - fit
+                    fit += fit_projectors[degree, s, t] * d[t, j]
+                r = d[s, j] - fit
                 energy += r.real * r.real + r.imag * r.imag
         if energy <= fit_tolerance * noise_per_symbol * (n_dmrs - degree - 1):
             model = degree
             break
-    n_sym = symbol_times.size
-    h = np.empty((n_sym, m), dtype=np.complex64)
-    for l in range(n_sym):
-        w = np.empty(n_dmrs, dtype=np.complex128)
-        for t in range(n_dmrs):
-            w[t] = time_models[model, l, t] * np.exp(2j * np.pi * cfo_hz * (symbol_times[l] - dmrs_times[t]))
+    # Smoothed DMRS estimates back on the subcarriers, centring undone.
+    hd = _reconstruct8(c, basis_t)
+    h_dmrs = np.empty((n_dmrs, m), dtype=np.complex64)
+    for s in range(n_dmrs):
+        hr, hi = hd[s], hd[4 + s]
         for i in range(m):
-            acc = 0j
-            for t in range(n_dmrs):
-                acc += w[t] * h_dmrs[t, i]
-            h[l, i] = acc
-    return h, h_dmrs.astype(np.complex64), noise_var, signal_power, cfo_hz
+            v = complex(hr[i], hi[i]) * np.conj(centring[i])
+            hr[i] = v.real
+            hi[i] = v.imag
+            h_dmrs[s, i] = v
+    # Every requested symbol: a time-weighted sum of the DMRS symbols' estimates.
+    h = np.empty((rows.size, m), dtype=np.complex64)
+    out_re = np.empty(m)
+    out_im = np.empty(m)
+    for n in range(rows.size):
+        l = rows[n]
+        out_re[:] = 0.0
+        out_im[:] = 0.0
+        for t in range(n_dmrs):
+            w = time_models[model, l, t] * np.exp(2j * np.pi * cfo_hz * (symbol_times[l] - dmrs_times[t]))
+            w_re, w_im = w.real, w.imag
+            hr, hi = hd[t], hd[4 + t]
+            for i in range(m):
+                out_re[i] += w_re * hr[i] - w_im * hi[i]
+                out_im[i] += w_re * hi[i] + w_im * hr[i]
+        out = h[n]
+        for i in range(m):
+            out[i] = complex(out_re[i], out_im[i])
+    return h, h_dmrs, noise_var, signal_power, cfo_hz
+
+
+@njit(cache=True, fastmath=True, nogil=True, error_model="numpy", boundscheck=False, inline="always")
+def _project8(hb, basis_t):
+    """c[r, j] = sum_i hb[r, i] basis_t[j, i] for the 8 rows of hb together (each basis row loaded once)."""
+    k, m = basis_t.shape
+    c = np.empty((8, k))
+    h0, h1, h2, h3, h4, h5, h6, h7 = hb[0], hb[1], hb[2], hb[3], hb[4], hb[5], hb[6], hb[7]
+    for j in range(k):
+        b = basis_t[j]
+        s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = 0.0
+        for i in range(m):
+            bi = b[i]
+            s0 += h0[i] * bi
+            s1 += h1[i] * bi
+            s2 += h2[i] * bi
+            s3 += h3[i] * bi
+            s4 += h4[i] * bi
+            s5 += h5[i] * bi
+            s6 += h6[i] * bi
+            s7 += h7[i] * bi
+        c[0, j], c[1, j], c[2, j], c[3, j] = s0, s1, s2, s3
+        c[4, j], c[5, j], c[6, j], c[7, j] = s4, s5, s6, s7
+    return c
+
+
+@njit(cache=True, fastmath=True, nogil=True, error_model="numpy", boundscheck=False, inline="always")
+def _reconstruct8(c, basis_t):
+    """hd[r, i] = sum_j c[r, j] basis_t[j, i] for the 8 rows together."""
+    k, m = basis_t.shape
+    hd = np.zeros((8, m))
+    h0, h1, h2, h3, h4, h5, h6, h7 = hd[0], hd[1], hd[2], hd[3], hd[4], hd[5], hd[6], hd[7]
+    for j in range(k):
+        b = basis_t[j]
+        a0, a1, a2, a3, a4, a5, a6, a7 = c[0, j], c[1, j], c[2, j], c[3, j], c[4, j], c[5, j], c[6, j], c[7, j]
+        for i in range(m):
+            bi = b[i]
+            h0[i] += a0 * bi
+            h1[i] += a1 * bi
+            h2[i] += a2 * bi
+            h3[i] += a3 * bi
+            h4[i] += a4 * bi
+            h5[i] += a5 * bi
+            h6[i] += a6 * bi
+            h7[i] += a7 * bi
+    return hd
 
 
 def _rotation_hz(h: np.ndarray) -> float:
@@ -425,33 +500,48 @@ def equalize_sc_fdma(y, h, noise_var, validate: bool = True) -> tuple[np.ndarray
         transform_deprecode(y[:1])  # checks M is a valid DFT size
     else:
         nv = np.full(y.shape[0], noise_var) if np.ndim(noise_var) == 0 else np.asarray(noise_var, dtype=np.float64)
-    z, g = _mmse_kernel(np.ascontiguousarray(y, dtype=np.complex64), np.ascontiguousarray(h, dtype=np.complex64),
+    y = np.ascontiguousarray(y, dtype=np.complex64)
+    z, g = _mmse_kernel(y, np.arange(y.shape[0]), 0, np.ascontiguousarray(h, dtype=np.complex64),
                         np.ascontiguousarray(nv, dtype=np.float64), _TINY)
-    x_hat = sfft.ifft(z, axis=-1, norm="ortho", overwrite_x=True)
-    x_hat *= (1.0 / g).astype(np.float32)[:, None]
-    return x_hat, 1.0 / g - 1.0
+    return sfft.ifft(z, axis=-1, norm="ortho", overwrite_x=True), 1.0 / g - 1.0
 
 
-@njit(cache=True)
-def _mmse_kernel(y, h, nv, tiny):
-    """Per subcarrier z = y h* / (|h|^2 + N0), and per symbol g = mean |h|^2 / (|h|^2 + N0)."""
-    n_sym, m = y.shape
+def equalize_data(grid: np.ndarray, first: int, h_data: np.ndarray, noise_var: float) -> tuple[np.ndarray, np.ndarray]:
+    """equalize_sc_fdma of the 9 data symbols of the allocation at subcarriers first .. first + M of a
+    demodulated grid, with h_data from estimate_data_channel; no copies, no validation."""
+    z, g = _mmse_kernel(grid, _DATA_ROWS, first, h_data, np.full(h_data.shape[0], noise_var), _TINY)
+    return sfft.ifft(z, axis=-1, norm="ortho", overwrite_x=True), 1.0 / g - 1.0
+
+
+@njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
+def _mmse_kernel(grid, rows, first, h, nv, tiny):
+    """Per subcarrier of y = grid[rows, first:first + M]: z = y h* / ((|h|^2 + N0) g), with per symbol
+    g = mean |h|^2 / (|h|^2 + N0): the unbiased MMSE estimate before the IDFT, which is linear, so the
+    1/g of x_hat is applied here."""
+    n_sym, m = h.shape
     z = np.empty((n_sym, m), dtype=np.complex64)
     g = np.empty(n_sym)
+    inv = np.empty(m)
     for l in range(n_sym):
+        hl = h[l]
+        y = grid[rows[l], first:first + m]
         mean_power = 0.0
         for i in range(m):
-            mean_power += h[l, i].real ** 2 + h[l, i].imag ** 2
+            mean_power += hl[i].real ** 2 + hl[i].imag ** 2
         mean_power /= m
         # A zero noise variance would be zero forcing; keep the division defined on faded subcarriers.
         n0 = max(nv[l], 1e-12 * mean_power + tiny)
         total = 0.0
         for i in range(m):
-            power = h[l, i].real ** 2 + h[l, i].imag ** 2
-            denom = power + n0
-            z[l, i] = y[l, i] * np.conj(h[l, i]) / denom
-            total += power / denom
+            power = hl[i].real ** 2 + hl[i].imag ** 2
+            inv[i] = 1.0 / (power + n0)
+            total += power * inv[i]
         g[l] = min(max(total / m, tiny), 1.0 - 1e-7)
+        scale = 1.0 / g[l]
+        zl = z[l]
+        for i in range(m):
+            a = np.complex128(y[i]) * np.conj(np.complex128(hl[i])) * (inv[i] * scale)
+            zl[i] = a
     return z, g
 
 
@@ -475,13 +565,39 @@ def estimate_cfo(samples, numerology: Numerology, timing_offset: int = 0) -> flo
 
 
 @lru_cache(maxsize=64)
-def _cp_indices(num: Numerology, tau: int) -> np.ndarray:
-    """Sample indices of every CP sample whose partner one symbol later lies inside the subframe."""
+def _cp_bounds(num: Numerology, tau: int) -> tuple[np.ndarray, np.ndarray]:
+    """First and end sample of every CP, shifted by tau and clipped so that each sample's partner one
+    symbol later lies inside the subframe."""
     last = num.samples_per_subframe - num.n_fft
     starts, ends = _cp_windows(num)
-    idx = np.concatenate([np.arange(a, b) for a, b in zip(np.clip(starts + tau, 0, last), np.clip(ends + tau, 0, last))])
-    idx.setflags(write=False)
-    return idx
+    lo, hi = np.clip(starts + tau, 0, last), np.clip(ends + tau, 0, last)
+    lo.setflags(write=False)
+    hi.setflags(write=False)
+    return lo, hi
+
+
+@njit(cache=True, nogil=True, fastmath=True, error_model="numpy", boundscheck=False)
+def _cp_correlation(x, lo, hi, n):
+    """sum conj(r(i)) r(i + N) and sum (|r(i)|^2 + |r(i + N)|^2) / 2 over the CP samples [lo, hi), and
+    the number of pairs; float64 accumulation."""
+    c_re = 0.0
+    c_im = 0.0
+    energy = 0.0
+    pairs = 0
+    for j in range(lo.size):
+        a, b = lo[j], hi[j]
+        if b <= a:
+            continue
+        head = x[a:b]
+        tail = x[a + n:b + n]
+        for i in range(b - a):
+            hr, hi_ = np.float64(head[i].real), np.float64(head[i].imag)
+            tr, ti = np.float64(tail[i].real), np.float64(tail[i].imag)
+            c_re += hr * tr + hi_ * ti
+            c_im += hr * ti - hi_ * tr
+            energy += hr * hr + hi_ * hi_ + tr * tr + ti * ti
+        pairs += b - a
+    return complex(c_re, c_im), 0.5 * energy, pairs
 
 
 def estimate_cfo_and_std(samples, numerology: Numerology, timing_offset: int = 0) -> tuple[float, float]:
@@ -491,13 +607,12 @@ def estimate_cfo_and_std(samples, numerology: Numerology, timing_offset: int = 0
     the std says when not to trust it."""
     num = _check_num(numerology)
     x = check_subframe_samples(samples, num)
-    tau = _check_offset(timing_offset)
-    n = num.n_fft
-    idx = _cp_indices(num, tau)
-    pairs = idx.size
-    head, tail = x[idx], x[idx + n]
-    corr = complex(np.vdot(head, tail))
-    energy = 0.5 * float(np.vdot(head, head).real + np.vdot(tail, tail).real)
+    return cfo_and_std_checked(x, num, _check_offset(timing_offset))
+
+
+def cfo_and_std_checked(x: np.ndarray, num: Numerology, tau: int = 0) -> tuple[float, float]:
+    """estimate_cfo_and_std of samples that check_subframe_samples has validated already."""
+    corr, energy, pairs = _cp_correlation(x, *_cp_bounds(num, tau), num.n_fft)
     if abs(corr) == 0.0 or pairs == 0:
         return 0.0, math.inf
     rho = min(abs(corr) / energy, 1.0 - 1e-12)

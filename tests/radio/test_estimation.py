@@ -8,8 +8,11 @@ from radio.estimation import (
     DMRS_CFO_RANGE_HZ,
     SYMBOL_TIME_S,
     correct_cfo,
+    equalize_data,
     equalize_sc_fdma,
     estimate_cfo,
+    estimate_cfo_and_std,
+    estimate_data_channel,
     estimate_cfo_dmrs,
     estimate_channel,
     estimate_delay_dmrs,
@@ -286,3 +289,42 @@ def test_full_receiver_chain_on_a_delayed_multipath_link_with_cfo():
 def test_invalid_inputs_are_rejected(call):
     with pytest.raises(ValueError):
         call()
+
+
+@pytest.mark.parametrize("n_prb,first", [(2, 0), (24, 336), (10, 600)])
+def test_receiver_entry_points_equal_estimate_channel_and_equalize_sc_fdma(n_prb, first):
+    """estimate_data_channel and equalize_data read the allocation from the grid in place."""
+    rng = np.random.default_rng(30 + n_prb)
+    m = 12 * n_prb
+    ref = pssch_dmrs(777, 4, n_prb) if n_prb > 2 else pscch_dmrs(6)
+    grid = cn(rng, (14, 1200), 0.05).astype(np.complex64)
+    h_true = multipath_response(m, [0, 20, 60], [1.0, 0.5j, 0.2])
+    grid[DMRS, first:first + m] += (h_true * ref).astype(np.complex64)
+    grid[DATA, first:first + m] += (h_true * transform_precode(qpsk(rng, (9, m)))).astype(np.complex64)
+    est = estimate_channel(grid[DMRS, first:first + m], ref)
+    h, noise_var, rsrp = estimate_data_channel(grid, first, ref)
+    np.testing.assert_allclose(h, est.h[DATA], rtol=1e-5, atol=1e-6)
+    assert noise_var == pytest.approx(est.noise_var, rel=1e-9) and rsrp == pytest.approx(est.rsrp, rel=1e-9)
+    x_ref, nv_ref = equalize_sc_fdma(grid[DATA, first:first + m], est.h[DATA], est.noise_var)
+    x_hat, nv = equalize_data(grid, first, h, noise_var)
+    np.testing.assert_allclose(x_hat, x_ref, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(nv, nv_ref, rtol=1e-6)
+
+
+def test_cp_cfo_estimate_and_std_equal_the_direct_sums():
+    num = NUMEROLOGY_20MHZ
+    rng = np.random.default_rng(31)
+    x = cn(rng, 30720, 1.0).astype(np.complex64)
+    x = apply_cfo(x + np.roll(x, -2048), 800.0, num.sample_rate_hz)
+    for tau in (0, 100):
+        idx = np.concatenate([np.arange(num.symbol_start(l), num.symbol_start(l) + num.cp_length(l)) + tau
+                              for l in range(13)])
+        idx = idx[idx < 30720 - 2048]
+        head, tail = x[idx].astype(np.complex128), x[idx + 2048].astype(np.complex128)
+        corr = np.vdot(head, tail)
+        rho = abs(corr) / (0.5 * (np.vdot(head, head).real + np.vdot(tail, tail).real))
+        snr = rho / (1 - rho)
+        std = np.sqrt((1 / snr + 0.5 / snr**2) / idx.size) * 15e3 / (2 * np.pi)
+        f_hz, std_hz = estimate_cfo_and_std(x, num, tau)
+        assert f_hz == pytest.approx(np.angle(-corr) * 15e3 / (2 * np.pi), rel=1e-9)
+        assert std_hz == pytest.approx(std, rel=1e-6)
