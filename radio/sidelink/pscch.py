@@ -50,12 +50,14 @@ def _encode(sci_bytes: bytes) -> tuple[np.ndarray, int]:
 @cache
 def _soft_combining_map(d_len: int) -> tuple[np.ndarray, np.ndarray]:
     """For each sent coded bit (channel-interleaved order), its slot in the (3, D) TBCC streams and its
-    descrambling sign: demodulated LLRs go to the decoder in one weighted bincount, since every
+    descrambling sign: demodulated LLRs go to the decoder in one weighted scatter-add, since every
     permutation on the PSCCH is fixed (c_init 510, E 480, C_mux 10)."""
     sent = (RATE_MATCH_SYMBOLS - 1) * PSCCH_SUBCARRIERS * _Q_M  # the guard symbol's bits are punctured
     coded_bit = channel_interleaver.permutation(PSCCH_CODED_BITS, _Q_M, RATE_MATCH_SYMBOLS)
-    slot = ratematch.conv_rate_map(d_len, PSCCH_CODED_BITS)[coded_bit[:sent]]
-    sign = 1.0 - 2.0 * scrambling.gold(PSCCH_C_INIT, sent).astype(np.float64)
+    slot = np.ascontiguousarray(ratematch.conv_rate_map(d_len, PSCCH_CODED_BITS)[coded_bit[:sent]])
+    sign = 1.0 - 2.0 * scrambling.gold(PSCCH_C_INIT, sent).astype(np.float32)
+    slot.setflags(write=False)
+    sign.setflags(write=False)
     return slot, sign
 
 
@@ -63,12 +65,16 @@ def decode(equalised: np.ndarray, noise_var: np.ndarray, sci_len: int = 32) -> t
     """SCI bits (None when CRC16 fails) and n_ID^X from equalised, de-precoded PSCCH symbols (9 x 24)
     with their per-symbol noise variance."""
     d_len = sci_len + _CRC_BITS
-    nv = np.repeat(np.asarray(noise_var, dtype=np.float64), PSCCH_SUBCARRIERS)
-    llr = modulation.demodulate(equalised.reshape(-1), "QPSK", nv)
     slot, sign = _soft_combining_map(d_len)
-    soft = np.bincount(slot, weights=llr * sign, minlength=3 * d_len).reshape(3, d_len)
-    block = tbcc.decode(soft)
-    parity = crc.crc(block[:sci_len], "16")
-    if not crc.check(block, "16"):
-        return None, parity
-    return block[:sci_len], parity
+    soft = np.zeros(3 * d_len)  # float64: repetitions summed in the order of the sent bits, as bincount would
+    y = np.ascontiguousarray(np.asarray(equalised, dtype=np.complex64).reshape(RATE_MATCH_SYMBOLS - 1, PSCCH_SUBCARRIERS))
+    inv_nv = (1.0 / np.asarray(noise_var, dtype=np.float64)).astype(np.float32).reshape(-1, 1)
+    if inv_nv.shape != (RATE_MATCH_SYMBOLS - 1, 1) or not np.all(inv_nv > 0):
+        raise ValueError("noise_var must hold one positive value per PSCCH symbol")
+    modulation.soft_scatter_checked(y, inv_nv, "QPSK", slot, sign, soft)
+    block = tbcc.decode(soft.reshape(3, d_len))
+    remainder = crc.remainder_checked(block, "16")
+    if remainder != 0:
+        return None, crc.crc(block[:sci_len], "16")
+    # A block that passes its CRC carries the parity of its first sci_len bits in its last 16.
+    return block[:sci_len], crc.bits_value(block[sci_len:])

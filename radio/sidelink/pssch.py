@@ -11,6 +11,7 @@ sent symbols instead; its C_mux = 9 is our reading (the number of symbols mapped
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -91,6 +92,39 @@ def encode(tb_bits: np.ndarray, fmt: PsschFormat, n_id_x: int, n_ssf: int, retra
     return transform_precode(symbols[:SENT_SYMBOLS])
 
 
+@dataclass(frozen=True)
+class _DecodePlan:
+    """Everything a PSSCH decoding needs that depends on the format and redundancy version only."""
+
+    seg: segmentation.Segmentation
+    slot: np.ndarray  # per sent LLR (channel-interleaved order): flat index into the blocks' soft streams
+    offsets: tuple[int, ...]  # where code block r's (3, K_r + 4) streams start in the soft buffer
+    size: int
+    block_crc: str
+
+
+@lru_cache(maxsize=64)
+def _decode_plan(fmt: PsschFormat, rv: int) -> _DecodePlan:
+    """Channel deinterleaving, code block deconcatenation and turbo rate recovery are fixed permutations
+    for a format and RV: composed, they send each demodulated LLR to its place in one buffer holding
+    every code block's (3, K + 4) turbo streams. Descrambling, which depends on n_ID^X, is a sign."""
+    seg = segmentation.plan(fmt.tbs + 24)
+    lengths = ratematch.code_block_lengths(fmt.coded_bits, seg.c, fmt.modulation_order)
+    coded_slot = np.empty(fmt.coded_bits, dtype=np.int64)
+    offsets, start, offset = [], 0, 0
+    for r, (k, e) in enumerate(zip(seg.block_sizes, lengths)):
+        d_len = k + 4
+        coded_slot[start:start + e] = offset + ratematch.turbo_rate_map(d_len, e, rv, seg.filler if r == 0 else 0)
+        offsets.append(offset)
+        start += e
+        offset += 3 * d_len
+    sent_bits = SENT_SYMBOLS * fmt.n_subcarriers * fmt.modulation_order  # format 0: the guard's bits are punctured
+    perm = channel_interleaver.permutation(fmt.coded_bits, fmt.modulation_order, fmt.n_symbols)
+    slot = np.ascontiguousarray(coded_slot[perm[:sent_bits]])
+    slot.setflags(write=False)
+    return _DecodePlan(seg, slot, tuple(offsets), offset, "24B" if seg.c > 1 else "24A")
+
+
 def decode(
     equalised: np.ndarray,
     noise_var: np.ndarray,
@@ -102,24 +136,32 @@ def decode(
     algorithm: str = "maxlog",
 ) -> np.ndarray | None:
     """The transport block (None when CRC24A fails) from equalised, de-precoded PSSCH symbols
-    (9 x 12 N_PRB) and their per-symbol noise variance."""
-    sent_bits = SENT_SYMBOLS * fmt.n_subcarriers * fmt.modulation_order
-    llr = np.zeros(fmt.coded_bits, dtype=np.float32)  # format 0: the guard symbol's bits stay punctured
-    nv = np.repeat(np.asarray(noise_var, dtype=np.float64), fmt.n_subcarriers)
-    llr[:sent_bits] = modulation.demodulate(equalised.reshape(-1), fmt.scheme, nv)
-    llr = scrambling.descramble_llr(llr, scrambling_init(n_id_x, n_ssf))
-    llr = channel_interleaver.deinterleave(llr, fmt.modulation_order, fmt.n_symbols)
-    seg = segmentation.plan(fmt.tbs + 24)
-    lengths = ratematch.code_block_lengths(fmt.coded_bits, seg.c, fmt.modulation_order)
-    rv = _redundancy_version(retransmission)
-    block_crc = "24B" if seg.c > 1 else "24A"
-    decoded, start = [], 0
-    for r, (k, e) in enumerate(zip(seg.block_sizes, lengths)):
-        soft = ratematch.turbo_rate_recover(llr[start : start + e], k + 4, rv, filler=seg.filler if r == 0 else 0)
-        decoded.append(
-            turbo.decode(soft, iterations=iterations, algorithm=algorithm, early_stop=lambda b, kind=block_crc: crc.check(b, kind))
-        )
-        start += e
+    (9 x 12 N_PRB) and their per-symbol noise variance.
+
+    Demodulation, descrambling, channel deinterleaving and rate recovery run as one scatter-add of
+    the LLRs (see _decode_plan); each code block is turbo decoded until its CRC passes. A code block
+    that fails its CRC24B fails the transport block, so the blocks after it are not decoded."""
+    plan = _decode_plan(fmt, _redundancy_version(retransmission))
+    seg = plan.seg
+    y = np.ascontiguousarray(np.asarray(equalised, dtype=np.complex64).reshape(SENT_SYMBOLS, fmt.n_subcarriers))
+    inv_nv = (1.0 / np.asarray(noise_var, dtype=np.float64)).astype(np.float32).reshape(-1, 1)
+    if inv_nv.shape != (SENT_SYMBOLS, 1) or not np.all(inv_nv > 0):
+        raise ValueError("noise_var must hold one positive value per PSSCH symbol")
+    sign = scrambling.descrambling_signs(scrambling_init(n_id_x, n_ssf), plan.slot.size)
+    soft = np.zeros(plan.size, dtype=np.float32)
+    modulation.soft_scatter_checked(y, inv_nv, fmt.scheme, plan.slot, sign, soft)
+    if seg.filler:
+        d_len = seg.block_sizes[0] + 4
+        soft[: seg.filler] = ratematch.FILLER_LLR  # d(0) and d(1) of the filler bits: known zeros
+        soft[d_len: d_len + seg.filler] = ratematch.FILLER_LLR
+    decoded = []
+    for k, offset in zip(seg.block_sizes, plan.offsets):
+        d_len = k + 4
+        bits, _, ok = turbo.decode_crc(soft[offset: offset + 3 * d_len].reshape(3, d_len), plan.block_crc,
+                                       iterations, algorithm)
+        if not ok and seg.c > 1:
+            return None
+        decoded.append(bits)
     bits, blocks_ok = segmentation.desegment(decoded, seg)
     if not (blocks_ok and crc.check(bits, "24A")):
         return None

@@ -7,27 +7,28 @@ that 1 mW): a resource element of grid amplitude a holds |a|^2 / N_FFT of it.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
+from numba import njit
 
+from radio.dmrs import _pssch_dmrs
 from radio.estimation import (
+    cfo_and_std_checked,
     correct_cfo,
-    equalize_sc_fdma,
-    estimate_cfo_and_std,
-    estimate_channel,
+    equalize_data,
+    estimate_data_channel,
     pscch_dmrs,
-    pssch_dmrs,
 )
-from radio.numerology import DATA_SYMBOLS, DMRS_SYMBOLS, NUMEROLOGY_20MHZ, SUBCARRIERS_PER_RB, Numerology
-from radio.ofdm import ScFdmaDemodulator
+from radio.numerology import DMRS_SYMBOLS, NUMEROLOGY_20MHZ, SUBCARRIERS_PER_RB, Numerology
+from radio.ofdm import ScFdmaDemodulator, check_subframe_samples
 from radio.sidelink import pscch, pssch
 from radio.sidelink.pool import PAPER_POOL, SubchannelConfig
 from radio.sidelink.sci import Sci1, unpack
 
 S_RSSI_SYMBOLS = list(range(1, 13))  # slot 0 symbols 1-6 and slot 1 symbols 0-5 (36.214 §5.1.28)
-_DATA = list(DATA_SYMBOLS)
-_DMRS = list(DMRS_SYMBOLS)
 # Below this DMRS SNR an allocation holds no transmission worth decoding: an empty allocation would
 # equalise to zero LLRs, whose all-zero codeword passes any zero-initialised CRC.
 DETECTION_SNR_DB = -15.0
@@ -60,13 +61,54 @@ class SubframeReception:
     s_rssi: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per subchannel, linear
 
 
-def _cyclic_shift_metrics(rx_dmrs: np.ndarray, refs: np.ndarray) -> np.ndarray:
-    """Per candidate cyclic shift, the sum over DMRS symbols and 12-subcarrier blocks of |coherent
-    sum|^2, divided by the received energy: ~1 for noise (of either kind), up to 12 for a flat channel.
-    A wrong shift (a multiple of 3) turns through whole periods within 12 subcarriers and sums to ~0."""
-    blocks = (rx_dmrs[None] * refs.conj()).reshape(refs.shape[0], -1, SUBCARRIERS_PER_RB).sum(axis=2)
-    energy = np.vdot(rx_dmrs, rx_dmrs).real
-    return (blocks.real**2 + blocks.imag**2).sum(axis=1) / max(energy, 1e-30)
+@njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
+def _pscch_metrics(grid, first, refs_conj):
+    """Per candidate cyclic shift of the PSCCH DMRS at subcarriers first .. first + 24 of the grid: the
+    sum over DMRS symbols and 12-subcarrier blocks of |coherent sum|^2, divided by the received energy:
+    ~1 for noise (of either kind), up to 12 for a flat channel. A wrong shift (a multiple of 3) turns
+    through whole periods within 12 subcarriers and sums to ~0."""
+    n_cs, n_dmrs, m = refs_conj.shape
+    metrics = np.zeros(n_cs)
+    energy = 0.0
+    for s in range(n_dmrs):
+        row = grid[2 + 3 * s, first:first + m]  # DMRS symbols 2, 5, 8, 11
+        for i in range(m):
+            energy += row[i].real ** 2 + row[i].imag ** 2
+        for c in range(n_cs):
+            ref = refs_conj[c, s]
+            for b in range(0, m, 12):
+                acc = 0j
+                for i in range(b, b + 12):
+                    acc += np.complex128(row[i]) * ref[i]
+                metrics[c] += acc.real ** 2 + acc.imag ** 2
+    return metrics / max(energy, 1e-30)
+
+
+@njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
+def _band_power(grid, rows, first, n_sub, width):
+    """Per subchannel of `width` subcarriers from `first`: the power summed over its REs of `rows`."""
+    out = np.zeros(n_sub)
+    for r in rows:
+        for m in range(n_sub):
+            band = grid[r, first + m * width: first + (m + 1) * width]
+            acc = 0.0
+            for i in range(width):
+                acc += band[i].real ** 2 + band[i].imag ** 2
+            out[m] += acc
+    return out
+
+
+_S_RSSI_ROWS = np.array(S_RSSI_SYMBOLS)
+assert tuple(DMRS_SYMBOLS) == (2, 5, 8, 11)
+
+
+@lru_cache(maxsize=4096)
+def _sci(bits: bytes, riv_bits: int) -> Sci1 | None:
+    """The SCI of 32 CRC-valid bits; None for reserved field values (cached: SCIs repeat)."""
+    try:
+        return unpack(np.frombuffer(bits, dtype=np.uint8), riv_bits)
+    except ValueError:
+        return None
 
 
 class SidelinkReceiver:
@@ -89,6 +131,9 @@ class SidelinkReceiver:
         self.correct_frequency_offset = correct_frequency_offset
         self._demodulator = ScFdmaDemodulator(numerology)
         self._pscch_refs = np.stack([pscch_dmrs(n_cs) for n_cs in pscch.PSCCH_CYCLIC_SHIFTS])
+        self._pscch_refs_conj = np.ascontiguousarray(self._pscch_refs.conj().astype(np.complex128))
+        self._pscch_first = [pool.pscch_first_prb(m) * SUBCARRIERS_PER_RB for m in range(pool.n_subchannels)]
+        self._allocations: dict = {}
 
     def receive_idle(self, noise_power: float) -> SubframeReception:
         """A subframe with nobody on air: S-RSSI is the noise floor, no FFT needed."""
@@ -96,13 +141,13 @@ class SidelinkReceiver:
         return SubframeReception([], np.full(self.pool.n_subchannels, noise_power * share))
 
     def receive(self, samples: np.ndarray, n_ssf: int) -> SubframeReception:
-        """Decode one subframe of samples (validated by the demodulator); n_ssf = pool index mod 10."""
-        x = np.asarray(samples)
-        grid = self._demodulator.demodulate(x)  # raises ValueError on a malformed subframe
+        """Decode one subframe of samples (validated as the demodulator does); n_ssf = pool index mod 10."""
+        x = check_subframe_samples(samples, self.numerology)  # raises ValueError on a malformed subframe
+        grid = self._demodulator._demodulate(x)
         if self.correct_frequency_offset:
-            cfo_hz, std_hz = estimate_cfo_and_std(x, self.numerology)
+            cfo_hz, std_hz = cfo_and_std_checked(x, self.numerology)
             if abs(cfo_hz) > CFO_CORRECTION_MIN_HZ and std_hz < abs(cfo_hz) / 3:
-                grid = self._demodulator.demodulate(correct_cfo(x, cfo_hz, self.numerology.sample_rate_hz))
+                grid = self._demodulator._demodulate(correct_cfo(x, cfo_hz, self.numerology.sample_rate_hz))
         s_rssi = self._s_rssi(grid)
         decoded = []
         for m in range(self.pool.n_subchannels):
@@ -119,47 +164,60 @@ class SidelinkReceiver:
     def _s_rssi(self, grid: np.ndarray) -> np.ndarray:
         """Per subchannel: mean over symbols 1..12 of the power in its resource elements (36.214 §5.1.28)."""
         pool = self.pool
-        first = pool.subchannel_subcarriers(0).start
-        width = pool.subchannel_size_rb * SUBCARRIERS_PER_RB
-        band = grid[S_RSSI_SYMBOLS, first : first + pool.n_subchannels * width]
-        power = (band.real**2 + band.imag**2).reshape(len(S_RSSI_SYMBOLS), pool.n_subchannels, width)
-        return power.sum(axis=2).mean(axis=0, dtype=np.float64) / self.numerology.n_fft
+        power = _band_power(grid, _S_RSSI_ROWS, pool.subchannel_subcarriers(0).start, pool.n_subchannels,
+                            pool.subchannel_size_rb * SUBCARRIERS_PER_RB)
+        return power / (len(S_RSSI_SYMBOLS) * self.numerology.n_fft)
 
     def _decode_pscch(self, grid: np.ndarray, m: int) -> tuple[Sci1, int, int] | None:
-        first = self.pool.pscch_first_prb(m) * SUBCARRIERS_PER_RB
-        sc = slice(first, first + pscch.PSCCH_SUBCARRIERS)
-        rx_dmrs = grid[_DMRS, sc]
-        metrics = _cyclic_shift_metrics(rx_dmrs, self._pscch_refs)
+        first = self._pscch_first[m]
+        metrics = _pscch_metrics(grid, first, self._pscch_refs_conj)
         best = int(np.argmax(metrics))
         if metrics[best] < PSCCH_DETECTION_METRIC:
             return None
         n_cs = pscch.PSCCH_CYCLIC_SHIFTS[best]
-        estimate = estimate_channel(rx_dmrs, self._pscch_refs[best], validate=False)
-        if not estimate.snr_db > DETECTION_SNR_DB:
+        h, noise_var, rsrp = estimate_data_channel(grid, first, self._pscch_refs[best])
+        if not _snr_db(rsrp, noise_var) > DETECTION_SNR_DB:
             return None
-        symbols, noise_var = equalize_sc_fdma(grid[_DATA, sc], estimate.h[_DATA], estimate.noise_var, validate=False)
+        symbols, noise_var = equalize_data(grid, first, h, noise_var)
         bits, n_id_x = pscch.decode(symbols, noise_var)
         if bits is None:
             return None
-        try:
-            return unpack(bits, self.pool.riv_bits), n_id_x, n_cs
-        except ValueError:
-            return None  # a CRC-valid SCI with reserved field values is dropped, as 36.213 §14.2.2 allows
+        sci = _sci(bits.tobytes(), self.pool.riv_bits)
+        # A CRC-valid SCI with reserved field values is dropped, as 36.213 §14.2.2 allows.
+        return None if sci is None else (sci, n_id_x, n_cs)
 
     def _decode_pssch(self, grid, m, sci, n_id_x, n_ssf):
-        try:
-            _, n_subchannels = self.pool.from_riv(sci.riv)
-            self.pool.pssch_first_prb(m, n_subchannels)
-            fmt = pssch.PsschFormat.from_mcs(sci.mcs, self.pool.pssch_n_prb(n_subchannels), sci.transmission_format)
-        except ValueError:
+        allocation = self._allocation(m, sci.riv, sci.mcs, sci.transmission_format)
+        if allocation is None:
             return None  # the SCI announces an allocation or MCS this pool cannot carry
-        first = self.pool.pssch_first_prb(m, n_subchannels) * SUBCARRIERS_PER_RB
-        sd = slice(first, first + fmt.n_subcarriers)
-        ref = pssch_dmrs(n_id_x, n_ssf, fmt.n_prb)
-        estimate = estimate_channel(grid[_DMRS, sd], ref, validate=False)
-        if not estimate.snr_db > DETECTION_SNR_DB:
+        n_subchannels, fmt, first = allocation
+        estimate = estimate_data_channel(grid, first, _pssch_dmrs(n_id_x, n_ssf, fmt.n_prb))
+        h, noise_var, rsrp = estimate
+        if not _snr_db(rsrp, noise_var) > DETECTION_SNR_DB:
             return n_subchannels, None, 0.0
-        symbols, noise_var = equalize_sc_fdma(grid[_DATA, sd], estimate.h[_DATA], estimate.noise_var, validate=False)
+        symbols, noise_var = equalize_data(grid, first, h, noise_var)
         tb = pssch.decode(symbols, noise_var, fmt, n_id_x, n_ssf, sci.retransmission, self.turbo_iterations, self.turbo_algorithm)
-        rsrp = estimate.rsrp / self.numerology.n_fft  # noise removed, per resource element
-        return n_subchannels, tb, rsrp
+        return n_subchannels, tb, rsrp / self.numerology.n_fft  # RSRP: noise removed, per resource element
+
+    def _allocation(self, m: int, riv: int, mcs: int, transmission_format: int):
+        """(L_subCH, PSSCH format, first subcarrier) of the PSSCH an SCI on subchannel m announces, or
+        None when this pool cannot carry it (cached per SCI fields)."""
+        key = (m, riv, mcs, transmission_format)
+        try:
+            return self._allocations[key]
+        except KeyError:
+            pass
+        try:
+            _, n_subchannels = self.pool.from_riv(riv)
+            first = self.pool.pssch_first_prb(m, n_subchannels) * SUBCARRIERS_PER_RB
+            fmt = pssch.PsschFormat.from_mcs(mcs, self.pool.pssch_n_prb(n_subchannels), transmission_format)
+            allocation = (n_subchannels, fmt, first)
+        except ValueError:
+            allocation = None
+        self._allocations[key] = allocation
+        return allocation
+
+
+def _snr_db(rsrp: float, noise_var: float) -> float:
+    """ChannelEstimate.snr_db: rsrp / noise_var in dB, -inf when no signal power was measured."""
+    return 10.0 * math.log10(rsrp / noise_var) if rsrp > 0.0 else float("-inf")
