@@ -60,6 +60,53 @@ def _map(bits: np.ndarray, half: int, levels: np.ndarray) -> np.ndarray:
     return out
 
 
+@njit(cache=True, nogil=True, boundscheck=False, error_model="numpy", inline="always")
+def _map_rows(bits, half, levels, out):
+    q = 2 * half
+    for i in range(out.size):
+        b = bits[q * i: q * i + q]
+        i_index = b[0]
+        q_index = b[1]
+        if half > 1:
+            i_index = (i_index << 1) | b[2]
+            q_index = (q_index << 1) | b[3]
+        if half > 2:
+            i_index = (i_index << 1) | b[4]
+            q_index = (q_index << 1) | b[5]
+        out[i] = complex(levels[i_index], levels[q_index])
+
+
+@njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def _map_gather(src, slot, scramble, half, levels):
+    """_map of the bits src[slot[j]] ^ scramble[j]: gathered first, then mapped (faster than one loop)."""
+    bits = np.empty(slot.size, dtype=np.uint8)
+    for j in range(slot.size):
+        bits[j] = src[slot[j]] ^ scramble[j]
+    out = np.empty(slot.size // (2 * half), dtype=np.complex64)
+    # Each branch inlines the mapping with a constant `half`.
+    if half == 1:
+        _map_rows(bits, 1, levels, out)
+    elif half == 2:
+        _map_rows(bits, 2, levels, out)
+    else:
+        _map_rows(bits, 3, levels, out)
+    return out
+
+
+def modulate_gather(src: np.ndarray, slot: np.ndarray, scramble: np.ndarray, scheme: str) -> np.ndarray:
+    """modulate(src[slot] ^ scramble, scheme) in one pass: the transmit side of demodulate_scatter, for
+    bits that reach the mapper through fixed permutations (rate matching, channel interleaving) and
+    scrambling. src, scramble: uint8 0/1; slot: indices into src, a multiple of Q_m of them."""
+    q = _check_scheme(scheme)
+    if slot.ndim != 1 or slot.size % q or scramble.shape != slot.shape:
+        raise ValueError(f"slot and scramble must be 1-D of the same length, a multiple of {q}")
+    if src.dtype != np.uint8 or scramble.dtype != np.uint8:
+        raise ValueError("src and scramble must be uint8 bit arrays")
+    if slot.size and (slot.min() < 0 or slot.max() >= src.size):
+        raise ValueError("slot indices must lie inside src")
+    return _map_gather(src, slot, scramble, q // 2, _LEVELS32[scheme])
+
+
 _LLR_KERNEL = dict(cache=True, nogil=True, boundscheck=False, error_model="numpy", fastmath=True)
 
 
@@ -190,3 +237,8 @@ def soft_scatter_checked(y: np.ndarray, inv_nv: np.ndarray, scheme: str, slot: n
     """demodulate_scatter without the checks, for callers that hold arrays of the right shapes and
     dtypes: y (n_rows, M) complex64, inv_nv (n_rows, 1) float32 inverse noise variances, out float."""
     _max_log_scatter(y, inv_nv, *_STEP[scheme], slot, sign, out)
+
+
+def modulate_gather_checked(src: np.ndarray, slot: np.ndarray, scramble: np.ndarray, scheme: str) -> np.ndarray:
+    """modulate_gather without the checks, for callers whose slot map indexes src by construction."""
+    return _map_gather(src, slot, scramble, BITS_PER_SYMBOL[scheme] // 2, _LEVELS32[scheme])

@@ -82,3 +82,8 @@ def descramble_llr(llr: np.ndarray, c_init: int) -> np.ndarray:
 def descrambling_signs(c_init: int, n: int) -> np.ndarray:
     """1 - 2 c(i), i < n, as read-only float32: descrambling LLRs is multiplying them by it (cached)."""
     return _sequence(c_init, n)[1]
+
+
+def sequence(c_init: int, n: int) -> np.ndarray:
+    """gold(c_init, n) as a read-only array, cached: a transmitter XORs its bits with it."""
+    return _sequence(c_init, n)[0]

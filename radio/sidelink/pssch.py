@@ -14,11 +14,14 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+import scipy.fft as sfft
+from numba import njit
 
 from radio import crc, modulation, scrambling
 from radio.coding import channel_interleaver, ratematch, segmentation, turbo
+from radio.coding._turbo_kernels import encode_kernel
+from radio.crc import _remainder
 from radio.numerology import RATE_MATCH_SYMBOLS, SUBCARRIERS_PER_RB
-from radio.ofdm import transform_precode
 from radio.tables import pssch_mcs, pssch_tbs
 
 _SCHEMES = {2: "QPSK", 4: "16QAM", 6: "64QAM"}
@@ -72,42 +75,25 @@ def _redundancy_version(retransmission: int) -> int:
     return 2 if retransmission else 0
 
 
-def encode(tb_bits: np.ndarray, fmt: PsschFormat, n_id_x: int, n_ssf: int, retransmission: int = 0) -> np.ndarray:
-    """Transform-precoded PSSCH symbols, 9 sent symbols x 12 N_PRB."""
-    tb = np.asarray(tb_bits, dtype=np.uint8)
-    if tb.shape != (fmt.tbs,):
-        raise ValueError(f"the transport block must hold TBS = {fmt.tbs} bits, got {tb.shape}")
-    blocks, seg = segmentation.segment(crc.attach(tb, "24A"))
-    lengths = ratematch.code_block_lengths(fmt.coded_bits, seg.c, fmt.modulation_order)
-    rv = _redundancy_version(retransmission)
-    coded = np.concatenate(
-        [
-            ratematch.turbo_rate_match(turbo.encode(block), e, rv, filler=seg.filler if r == 0 else 0)
-            for r, (block, e) in enumerate(zip(blocks, lengths))
-        ]
-    )
-    interleaved = channel_interleaver.interleave(coded, fmt.modulation_order, fmt.n_symbols)
-    scrambled = scrambling.scramble(interleaved, scrambling_init(n_id_x, n_ssf))
-    symbols = modulation.modulate(scrambled, fmt.scheme).reshape(fmt.n_symbols, fmt.n_subcarriers)
-    return transform_precode(symbols[:SENT_SYMBOLS])
-
-
 @dataclass(frozen=True)
-class _DecodePlan:
-    """Everything a PSSCH decoding needs that depends on the format and redundancy version only."""
+class _CodingPlan:
+    """Everything PSSCH encoding and decoding need that depends on the format and redundancy version only."""
 
     seg: segmentation.Segmentation
-    slot: np.ndarray  # per sent LLR (channel-interleaved order): flat index into the blocks' soft streams
-    offsets: tuple[int, ...]  # where code block r's (3, K_r + 4) streams start in the soft buffer
+    slot: np.ndarray  # per sent coded bit (channel-interleaved order): flat index into the blocks' streams
+    offsets: tuple[int, ...]  # where code block r's (3, K_r + 4) streams start in the streams buffer
     size: int
     block_crc: str
+    pi_plus: np.ndarray  # QPP interleaver of K+
 
 
 @lru_cache(maxsize=64)
-def _decode_plan(fmt: PsschFormat, rv: int) -> _DecodePlan:
-    """Channel deinterleaving, code block deconcatenation and turbo rate recovery are fixed permutations
-    for a format and RV: composed, they send each demodulated LLR to its place in one buffer holding
-    every code block's (3, K + 4) turbo streams. Descrambling, which depends on n_ID^X, is a sign."""
+def _coding_plan(fmt: PsschFormat, rv: int) -> _CodingPlan:
+    """Rate matching, code block concatenation and channel interleaving are fixed permutations for a
+    format and RV: composed, they map each sent coded bit to its place in one buffer holding every code
+    block's (3, K + 4) turbo streams. The transmitter gathers through the map, the receiver scatter-adds
+    its LLRs through it (deinterleaving and rate recovery). Scrambling, which depends on n_ID^X, is
+    applied on the way."""
     seg = segmentation.plan(fmt.tbs + 24)
     lengths = ratematch.code_block_lengths(fmt.coded_bits, seg.c, fmt.modulation_order)
     coded_slot = np.empty(fmt.coded_bits, dtype=np.int64)
@@ -122,7 +108,62 @@ def _decode_plan(fmt: PsschFormat, rv: int) -> _DecodePlan:
     perm = channel_interleaver.permutation(fmt.coded_bits, fmt.modulation_order, fmt.n_symbols)
     slot = np.ascontiguousarray(coded_slot[perm[:sent_bits]])
     slot.setflags(write=False)
-    return _DecodePlan(seg, slot, tuple(offsets), offset, "24B" if seg.c > 1 else "24A")
+    return _CodingPlan(seg, slot, tuple(offsets), offset, "24B" if seg.c > 1 else "24A", turbo.interleaver(seg.k_plus))
+
+
+def encode(tb_bits: np.ndarray, fmt: PsschFormat, n_id_x: int, n_ssf: int, retransmission: int = 0) -> np.ndarray:
+    """Transform-precoded PSSCH symbols, 9 sent symbols x 12 N_PRB.
+
+    CRC24A, segmentation with CRC24B and turbo encoding of every block run in one compiled call into
+    the blocks' (3, K + 4) streams; rate matching, concatenation and channel interleaving are then one
+    fixed gather (the plan's slot map, restricted to the sent symbols), fused with scrambling and the
+    modulation mapper."""
+    tb = np.asarray(tb_bits)
+    if tb.shape != (fmt.tbs,):
+        raise ValueError(f"the transport block must hold TBS = {fmt.tbs} bits, got {tb.shape}")
+    tb = np.ascontiguousarray(tb, dtype=np.uint8)
+    if tb.size and tb.max() > 1:
+        raise ValueError("the transport block must hold only 0 and 1")
+    plan = _coding_plan(fmt, _redundancy_version(retransmission))
+    seg = plan.seg
+    streams = np.empty(plan.size, dtype=np.uint8)
+    pi_minus = turbo.interleaver(seg.k_minus) if seg.c_minus else plan.pi_plus
+    _segment_encode(tb, seg.c_minus, seg.k_minus, pi_minus, seg.c_plus, seg.k_plus, plan.pi_plus, seg.filler,
+                    seg.crc_len, crc._TABLES["24A"], crc._TABLES["24B"], streams)
+    c = scrambling.sequence(scrambling_init(n_id_x, n_ssf), plan.slot.size)
+    symbols = modulation.modulate_gather_checked(streams, plan.slot, c, fmt.scheme).reshape(SENT_SYMBOLS, fmt.n_subcarriers)
+    return sfft.fft(symbols, axis=-1, norm="ortho", overwrite_x=True)  # transform precoding (36.211 §5.3.3)
+
+
+_CRC24A_POLY = crc._POLYNOMIALS["24A"][1]
+_CRC24B_POLY = crc._POLYNOMIALS["24B"][1]
+
+
+@njit(cache=True, nogil=True)
+def _segment_encode(tb, c_minus, k_minus, pi_minus, c_plus, k_plus, pi_plus, filler, crc_len, table_a, table_b, out):
+    """TB -> CRC24A -> code blocks (filler zeros first, CRC24B each when C > 1, 36.212 §5.1.2) -> turbo
+    code (§5.1.3.2), each block's (3, K + 4) streams written one after another into out."""
+    b = np.empty(tb.size + 24, dtype=np.uint8)
+    b[:tb.size] = tb
+    parity = _remainder(tb, table_a, 24, _CRC24A_POLY)
+    for i in range(24):
+        b[tb.size + i] = (parity >> (23 - i)) & 1
+    s = 0
+    offset = 0
+    for r in range(c_minus + c_plus):
+        k = k_minus if r < c_minus else k_plus
+        start = filler if r == 0 else 0
+        payload = k - crc_len - start
+        block = np.zeros(k, dtype=np.uint8)
+        block[start:start + payload] = b[s:s + payload]
+        s += payload
+        if crc_len:
+            parity = _remainder(block[:k - crc_len], table_b, 24, _CRC24B_POLY)
+            for i in range(24):
+                block[k - 24 + i] = (parity >> (23 - i)) & 1
+        d = encode_kernel(block, pi_minus if r < c_minus else pi_plus)
+        out[offset:offset + 3 * (k + 4)] = d.ravel()
+        offset += 3 * (k + 4)
 
 
 def decode(
@@ -139,9 +180,9 @@ def decode(
     (9 x 12 N_PRB) and their per-symbol noise variance.
 
     Demodulation, descrambling, channel deinterleaving and rate recovery run as one scatter-add of
-    the LLRs (see _decode_plan); each code block is turbo decoded until its CRC passes. A code block
+    the LLRs (see _coding_plan); each code block is turbo decoded until its CRC passes. A code block
     that fails its CRC24B fails the transport block, so the blocks after it are not decoded."""
-    plan = _decode_plan(fmt, _redundancy_version(retransmission))
+    plan = _coding_plan(fmt, _redundancy_version(retransmission))
     seg = plan.seg
     y = np.ascontiguousarray(np.asarray(equalised, dtype=np.complex64).reshape(SENT_SYMBOLS, fmt.n_subcarriers))
     inv_nv = (1.0 / np.asarray(noise_var, dtype=np.float64)).astype(np.float32).reshape(-1, 1)

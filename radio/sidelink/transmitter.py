@@ -2,10 +2,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
-from radio.estimation import pscch_dmrs, pssch_dmrs
+from radio.dmrs import _pssch_dmrs
+from radio.estimation import pscch_dmrs
 from radio.numerology import DATA_SYMBOLS, DMRS_SYMBOLS, NUMEROLOGY_20MHZ, SUBCARRIERS_PER_RB, Numerology
 from radio.ofdm import ScFdmaModulator
 from radio.sidelink import pscch, pssch
@@ -27,8 +29,21 @@ class SidelinkTransmission:
 
 def pssch_format(pool: SubchannelConfig, sci: Sci1) -> tuple[int, pssch.PsschFormat]:
     """(L_subCH, PSSCH format) that an SCI announces in this pool."""
-    _, n_subchannels = pool.from_riv(sci.riv)
-    return n_subchannels, pssch.PsschFormat.from_mcs(sci.mcs, pool.pssch_n_prb(n_subchannels), sci.transmission_format)
+    return _pssch_format(pool, sci.riv, sci.mcs, sci.transmission_format)
+
+
+@lru_cache(maxsize=1024)
+def _pssch_format(pool: SubchannelConfig, riv: int, mcs: int, transmission_format: int) -> tuple[int, pssch.PsschFormat]:
+    _, n_subchannels = pool.from_riv(riv)
+    return n_subchannels, pssch.PsschFormat.from_mcs(mcs, pool.pssch_n_prb(n_subchannels), transmission_format)
+
+
+@lru_cache(maxsize=1024)
+def _pack(sci: Sci1, riv_bits: int) -> np.ndarray:
+    """The SCI's 32 bits (cached: a semi-persistent reservation repeats its SCI), read-only."""
+    bits = pack(sci, riv_bits)
+    bits.setflags(write=False)
+    return bits
 
 
 def make_transmission(
@@ -79,7 +94,7 @@ class SidelinkTransmitter:
             if tx.pscch_cyclic_shift not in pscch.PSCCH_CYCLIC_SHIFTS:
                 raise ValueError(f"PSCCH cyclic shift must be one of {pscch.PSCCH_CYCLIC_SHIFTS}")
             n_subchannels, fmt = pssch_format(self.pool, tx.sci)
-            control, n_id_x = pscch.encode(pack(tx.sci, self.pool.riv_bits))
+            control, n_id_x = pscch.encode(_pack(tx.sci, self.pool.riv_bits))
             first = self.pool.pscch_first_prb(tx.subchannel) * SUBCARRIERS_PER_RB
             sc = slice(first, first + pscch.PSCCH_SUBCARRIERS)
             grid[DATA_SYMBOLS, sc] = PSCCH_AMPLITUDE * control
@@ -88,7 +103,7 @@ class SidelinkTransmitter:
             first = self.pool.pssch_first_prb(tx.subchannel, n_subchannels) * SUBCARRIERS_PER_RB
             sd = slice(first, first + fmt.n_subcarriers)
             grid[DATA_SYMBOLS, sd] = data
-            grid[DMRS_SYMBOLS, sd] = pssch_dmrs(n_id_x, n_ssf, fmt.n_prb)
+            grid[DMRS_SYMBOLS, sd] = _pssch_dmrs(n_id_x, n_ssf, fmt.n_prb)
         return grid
 
     def transmit(self, transmissions: list[SidelinkTransmission], n_ssf: int) -> np.ndarray:

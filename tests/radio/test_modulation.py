@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 from scipy.special import erfc
 
-from radio.modulation import BITS_PER_SYMBOL, demodulate, demodulate_scatter, modulate
+from radio.modulation import BITS_PER_SYMBOL, demodulate, demodulate_scatter, modulate, modulate_gather
 from radio.theory import gray_qam_ber
 
 
@@ -125,3 +125,17 @@ def test_llrs_are_max_log_on_a_fine_grid_through_every_kink(scheme):
         [np.min(np.where(patterns[:, b] == 1, d, np.inf), 1) - np.min(np.where(patterns[:, b] == 0, d, np.inf), 1)
          for b in range(q)], axis=1).reshape(-1) / 0.7
     np.testing.assert_allclose(demodulate(y, scheme, 0.7), expected, rtol=1e-5, atol=1e-4)
+
+
+@pytest.mark.parametrize("scheme", BITS_PER_SYMBOL)
+def test_modulate_gather_is_modulate_of_the_gathered_scrambled_bits(scheme):
+    q = BITS_PER_SYMBOL[scheme]
+    rng = np.random.default_rng(5)
+    src = rng.integers(0, 2, 500).astype(np.uint8)
+    slot = rng.integers(0, 500, 120 * q)
+    scramble = rng.integers(0, 2, slot.size).astype(np.uint8)
+    np.testing.assert_array_equal(modulate_gather(src, slot, scramble, scheme), modulate(src[slot] ^ scramble, scheme))
+    with pytest.raises(ValueError):
+        modulate_gather(src, slot + 500, scramble, scheme)
+    with pytest.raises(ValueError):
+        modulate_gather(src, slot[:-1], scramble[:-1], scheme)
