@@ -20,7 +20,6 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-import scipy.fft as sfft
 from numba import njit
 from scipy.signal.windows import dpss
 
@@ -34,7 +33,7 @@ from radio.numerology import (
     SYMBOLS_PER_SUBFRAME,
     Numerology,
 )
-from radio.ofdm import check_subframe_samples, transform_deprecode
+from radio.ofdm import check_subframe_samples, transform_deprecode, unitary_fft
 
 __all__ = [
     "ChannelEstimate",
@@ -261,8 +260,10 @@ def _plan(m: int, centre: float, half_width: float) -> tuple:
     """The estimation kernel's constant arguments for M subcarriers and a delay window."""
     basis_t, ratios = _dpss_basis_t(m, half_width), _dpss_basis(m, half_width)[1]
     # Shift the delay window to be centred on zero so the real DPSS basis applies.
-    return (_centring(m, centre), basis_t, ratios, half_width, _TIME_MODELS, _FIT_PROJECTORS, SYMBOL_TIME_S,
-            _DMRS_TIME_S, DMRS_SPACING_S, _FIT_TOLERANCE, _NOISE_FLOOR_REL, _TINY)
+    centring = _centring(m, centre)
+    return (centring, centring.astype(np.complex64), basis_t, basis_t.astype(np.float32), ratios, half_width,
+            _TIME_MODELS, _FIT_PROJECTORS, SYMBOL_TIME_S, _DMRS_TIME_S, DMRS_SPACING_S, _FIT_TOLERANCE,
+            _NOISE_FLOOR_REL, _TINY)
 
 
 def estimate_data_channel(grid: np.ndarray, first: int, ref_dmrs: np.ndarray) -> tuple[np.ndarray, float, float]:
@@ -283,8 +284,8 @@ def _default_plan(m: int) -> tuple:
 
 
 @njit(cache=True, fastmath=True, nogil=True, error_model="numpy", boundscheck=False)
-def _estimate_kernel(rx, ref, centring, basis_t, ratios, half_width, time_models, fit_projectors, symbol_times,
-                     dmrs_times, dmrs_spacing, fit_tolerance, noise_floor_rel, tiny, track_rotation, rows):
+def _estimate_kernel(rx, ref, centring, centring32, basis_t, basis_t32, ratios, half_width, time_models, fit_projectors,
+                     symbol_times, dmrs_times, dmrs_spacing, fit_tolerance, noise_floor_rel, tiny, track_rotation, rows):
     """estimate_channel's arithmetic in one pass (numba: the allocation-sized arrays are small and the
     numpy version spent most of its time between calls), h computed on the symbols `rows`.
 
@@ -350,27 +351,28 @@ def _estimate_kernel(rx, ref, centring, basis_t, ratios, half_width, time_models
         if energy <= fit_tolerance * noise_per_symbol * (n_dmrs - degree - 1):
             model = degree
             break
-    # Smoothed DMRS estimates back on the subcarriers, centring undone.
-    hd = _reconstruct8(c, basis_t)
+    # Smoothed DMRS estimates back on the subcarriers, centring undone. From here on float32 is enough:
+    # the estimates are complex64, and every noise and model decision is taken already.
+    hd = _reconstruct8(c, basis_t32)
     h_dmrs = np.empty((n_dmrs, m), dtype=np.complex64)
     for s in range(n_dmrs):
         hr, hi = hd[s], hd[4 + s]
         for i in range(m):
-            v = complex(hr[i], hi[i]) * np.conj(centring[i])
+            v = np.complex64(complex(hr[i], hi[i])) * np.conj(centring32[i])
             hr[i] = v.real
             hi[i] = v.imag
             h_dmrs[s, i] = v
     # Every requested symbol: a time-weighted sum of the DMRS symbols' estimates.
     h = np.empty((rows.size, m), dtype=np.complex64)
-    out_re = np.empty(m)
-    out_im = np.empty(m)
+    out_re = np.empty(m, dtype=np.float32)
+    out_im = np.empty(m, dtype=np.float32)
     for n in range(rows.size):
         l = rows[n]
         out_re[:] = 0.0
         out_im[:] = 0.0
         for t in range(n_dmrs):
             w = time_models[model, l, t] * np.exp(2j * np.pi * cfo_hz * (symbol_times[l] - dmrs_times[t]))
-            w_re, w_im = w.real, w.imag
+            w_re, w_im = np.float32(w.real), np.float32(w.imag)
             hr, hi = hd[t], hd[4 + t]
             for i in range(m):
                 out_re[i] += w_re * hr[i] - w_im * hi[i]
@@ -407,13 +409,15 @@ def _project8(hb, basis_t):
 
 @njit(cache=True, fastmath=True, nogil=True, error_model="numpy", boundscheck=False, inline="always")
 def _reconstruct8(c, basis_t):
-    """hd[r, i] = sum_j c[r, j] basis_t[j, i] for the 8 rows together."""
+    """hd[r, i] = sum_j c[r, j] basis_t[j, i] for the 8 rows together, in float32 (basis_t float32)."""
     k, m = basis_t.shape
-    hd = np.zeros((8, m))
+    hd = np.zeros((8, m), dtype=np.float32)
     h0, h1, h2, h3, h4, h5, h6, h7 = hd[0], hd[1], hd[2], hd[3], hd[4], hd[5], hd[6], hd[7]
+    f = np.float32
     for j in range(k):
         b = basis_t[j]
-        a0, a1, a2, a3, a4, a5, a6, a7 = c[0, j], c[1, j], c[2, j], c[3, j], c[4, j], c[5, j], c[6, j], c[7, j]
+        a0, a1, a2, a3 = f(c[0, j]), f(c[1, j]), f(c[2, j]), f(c[3, j])
+        a4, a5, a6, a7 = f(c[4, j]), f(c[5, j]), f(c[6, j]), f(c[7, j])
         for i in range(m):
             bi = b[i]
             h0[i] += a0 * bi
@@ -503,45 +507,45 @@ def equalize_sc_fdma(y, h, noise_var, validate: bool = True) -> tuple[np.ndarray
     y = np.ascontiguousarray(y, dtype=np.complex64)
     z, g = _mmse_kernel(y, np.arange(y.shape[0]), 0, np.ascontiguousarray(h, dtype=np.complex64),
                         np.ascontiguousarray(nv, dtype=np.float64), _TINY)
-    return sfft.ifft(z, axis=-1, norm="ortho", overwrite_x=True), 1.0 / g - 1.0
+    return unitary_fft(z, False, in_place=True), 1.0 / g - 1.0
 
 
 def equalize_data(grid: np.ndarray, first: int, h_data: np.ndarray, noise_var: float) -> tuple[np.ndarray, np.ndarray]:
     """equalize_sc_fdma of the 9 data symbols of the allocation at subcarriers first .. first + M of a
     demodulated grid, with h_data from estimate_data_channel; no copies, no validation."""
     z, g = _mmse_kernel(grid, _DATA_ROWS, first, h_data, np.full(h_data.shape[0], noise_var), _TINY)
-    return sfft.ifft(z, axis=-1, norm="ortho", overwrite_x=True), 1.0 / g - 1.0
+    return unitary_fft(z, False, in_place=True), 1.0 / g - 1.0
 
 
-@njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
+@njit(cache=True, nogil=True, error_model="numpy", boundscheck=False, fastmath=True)
 def _mmse_kernel(grid, rows, first, h, nv, tiny):
     """Per subcarrier of y = grid[rows, first:first + M]: z = y h* / ((|h|^2 + N0) g), with per symbol
     g = mean |h|^2 / (|h|^2 + N0): the unbiased MMSE estimate before the IDFT, which is linear, so the
-    1/g of x_hat is applied here."""
+    1/g of x_hat is applied here. Sums in float64, the per-RE products in complex64 (vectorised)."""
     n_sym, m = h.shape
     z = np.empty((n_sym, m), dtype=np.complex64)
     g = np.empty(n_sym)
-    inv = np.empty(m)
+    inv = np.empty(m, dtype=np.float32)
     for l in range(n_sym):
         hl = h[l]
         y = grid[rows[l], first:first + m]
         mean_power = 0.0
         for i in range(m):
-            mean_power += hl[i].real ** 2 + hl[i].imag ** 2
+            mean_power += hl[i].real * hl[i].real + hl[i].imag * hl[i].imag
         mean_power /= m
         # A zero noise variance would be zero forcing; keep the division defined on faded subcarriers.
         n0 = max(nv[l], 1e-12 * mean_power + tiny)
         total = 0.0
         for i in range(m):
-            power = hl[i].real ** 2 + hl[i].imag ** 2
-            inv[i] = 1.0 / (power + n0)
-            total += power * inv[i]
+            power = hl[i].real * hl[i].real + hl[i].imag * hl[i].imag
+            v = 1.0 / (power + n0)
+            inv[i] = v
+            total += power * v
         g[l] = min(max(total / m, tiny), 1.0 - 1e-7)
-        scale = 1.0 / g[l]
+        scale = np.float32(1.0 / g[l])
         zl = z[l]
         for i in range(m):
-            a = np.complex128(y[i]) * np.conj(np.complex128(hl[i])) * (inv[i] * scale)
-            zl[i] = a
+            zl[i] = y[i] * np.conj(hl[i]) * (inv[i] * scale)
     return z, g
 
 

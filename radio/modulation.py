@@ -183,6 +183,21 @@ def _max_log_scatter(y, inv_nv, inv_step, step2, half, slot, sign, out):
     _scatter_add(llr, slot, sign, out)
 
 
+@njit(**_LLR_KERNEL)
+def _max_log_gather(y, inv_nv, inv_step, step2, half, source, sign, out):
+    """out[p] = sign[j] LLR_j for j = source[p], or 0 where source[p] is the number of LLRs: the
+    scatter of _max_log_scatter as a gather, for a slot map that hits no slot twice (cheaper, and out
+    needs no zeroing)."""
+    n = y.size * 2 * half
+    llr = np.empty(n + 1, dtype=np.float32)
+    _max_log_rows(y, inv_nv, inv_step, step2, half, llr[:n])
+    for j in range(n):
+        llr[j] *= sign[j]
+    llr[n] = 0.0
+    for p in range(source.size):
+        out[p] = llr[source[p]]
+
+
 def _max_log(y, inv_nv, inv_step, step2, half):
     """LLRs of the symbols y (1-D) with inverse noise variance inv_nv (float32): one, or one per symbol."""
     out = np.empty(y.size * 2 * half, dtype=np.float32)
@@ -242,3 +257,21 @@ def soft_scatter_checked(y: np.ndarray, inv_nv: np.ndarray, scheme: str, slot: n
 def modulate_gather_checked(src: np.ndarray, slot: np.ndarray, scramble: np.ndarray, scheme: str) -> np.ndarray:
     """modulate_gather without the checks, for callers whose slot map indexes src by construction."""
     return _map_gather(src, slot, scramble, BITS_PER_SYMBOL[scheme] // 2, _LEVELS32[scheme])
+
+
+def soft_gather_checked(y: np.ndarray, inv_nv: np.ndarray, scheme: str, source: np.ndarray, sign: np.ndarray,
+                        out: np.ndarray) -> None:
+    """soft_scatter_checked into a zeroed out, for a slot map that is one-to-one, given as its inverse
+    `source` (see inverse_slot_map): out[p] is set from the one LLR that lands there, or to 0."""
+    _max_log_gather(y, inv_nv, *_STEP[scheme], source, sign, out)
+
+
+def inverse_slot_map(slot: np.ndarray, size: int) -> np.ndarray | None:
+    """For a slot map of n LLRs into `size` slots hitting no slot twice: per slot, the LLR that lands
+    there, or n for none (read-only); None when some slot takes several LLRs (repetition)."""
+    source = np.full(size, slot.size, dtype=np.int64)
+    source[slot] = np.arange(slot.size)
+    if np.count_nonzero(source < slot.size) != slot.size:
+        return None
+    source.setflags(write=False)
+    return source

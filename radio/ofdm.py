@@ -24,7 +24,33 @@ __all__ = [
     "ScFdmaDemodulator",
     "check_subframe_samples",
     "is_dft_size",
+    "unitary_fft",
 ]
+
+
+def _pocketfft_c2c():
+    """scipy's pocketfft transform without the scipy.fft front end (~3 us of dispatch per call, which
+    counts for the receiver's small transforms), if this scipy has it with the expected signature."""
+    try:
+        from scipy.fft._pocketfft.pypocketfft import c2c
+        probe = np.arange(8, dtype=np.complex64).reshape(2, 4)
+        if np.allclose(c2c(probe, (1,), True, 1, None, 1), sfft.fft(probe, axis=1, norm="ortho")):
+            return c2c
+    except (ImportError, TypeError, ValueError):
+        pass
+    return None
+
+
+_C2C = _pocketfft_c2c()
+
+
+def unitary_fft(a: np.ndarray, forward: bool = True, in_place: bool = False) -> np.ndarray:
+    """Unitary (norm="ortho") FFT, or inverse FFT, along the last axis of a complex64/complex128 array;
+    with in_place the result overwrites a (which must then be C-contiguous)."""
+    if _C2C is not None:
+        return _C2C(a, (a.ndim - 1,), forward, 1, a if in_place else None, 1)
+    transform = sfft.fft if forward else sfft.ifft
+    return transform(a, axis=-1, norm="ortho", overwrite_x=in_place)
 
 
 def is_dft_size(m: int) -> bool:
@@ -51,12 +77,12 @@ def _check_precoding_input(x, what: str) -> np.ndarray:
 
 def transform_precode(x) -> np.ndarray:
     """z(l M + k) = 1/sqrt(M) sum_i x(l M + i) exp(-j 2 pi i k / M) along the last axis (36.211 §5.3.3)."""
-    return sfft.fft(_check_precoding_input(x, "transform_precode input"), axis=-1, norm="ortho")
+    return unitary_fft(_check_precoding_input(x, "transform_precode input"), True)
 
 
 def transform_deprecode(y) -> np.ndarray:
     """Inverse of transform_precode: unitary IDFT of size M along the last axis (36.211 §5.3.3)."""
-    return sfft.ifft(_check_precoding_input(y, "transform_deprecode input"), axis=-1, norm="ortho")
+    return unitary_fft(_check_precoding_input(y, "transform_deprecode input"), False)
 
 
 def check_subframe_samples(samples, numerology: Numerology, what: str = "samples") -> np.ndarray:
@@ -198,7 +224,7 @@ class ScFdmaModulator:
         freq[:, :half] = g[:GUARD_SYMBOL, half:]       # k - K/2 = 0 .. K/2 - 1 -> bins 0 ..
         freq[:, half:n - half] = 0
         freq[:, n - half:] = g[:GUARD_SYMBOL, :half]   # k - K/2 = -K/2 .. -1 -> bins N - K/2 ..
-        time = sfft.ifft(freq, axis=1, norm="ortho", overwrite_x=True)
+        time = unitary_fft(freq, False, in_place=True)
         out = np.empty(self.numerology.samples_per_subframe, dtype=np.complex64)
         _mod_samples(time, self._bases, self._cps, self._ramp_body, self._ramp_cp, out)
         out[self._guard_start:] = 0
@@ -259,7 +285,7 @@ class ScFdmaDemodulator:
         half, n = self._half, self._layout.n
         win = np.empty((GUARD_SYMBOL, n), dtype=np.complex64)
         _demod_windows(x, self._starts + tau if tau else self._starts, self._derotate, n - self.window_advance, win)
-        spec = sfft.fft(win, axis=1, norm="ortho", overwrite_x=True)
+        spec = unitary_fft(win, True, in_place=True)
         out = np.empty((SYMBOLS_PER_SUBFRAME, self.numerology.n_subcarriers), dtype=np.complex64)
         out[:GUARD_SYMBOL, :half] = spec[:, n - half:]
         out[:GUARD_SYMBOL, half:] = spec[:, :half]

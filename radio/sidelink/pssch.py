@@ -14,7 +14,6 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-import scipy.fft as sfft
 from numba import njit
 
 from radio import crc, modulation, scrambling
@@ -22,6 +21,7 @@ from radio.coding import channel_interleaver, ratematch, segmentation, turbo
 from radio.coding._turbo_kernels import encode_kernel
 from radio.crc import _remainder
 from radio.numerology import RATE_MATCH_SYMBOLS, SUBCARRIERS_PER_RB
+from radio.ofdm import unitary_fft
 from radio.tables import pssch_mcs, pssch_tbs
 
 _SCHEMES = {2: "QPSK", 4: "16QAM", 6: "64QAM"}
@@ -85,6 +85,7 @@ class _CodingPlan:
     size: int
     block_crc: str
     pi_plus: np.ndarray  # QPP interleaver of K+
+    source: np.ndarray | None  # the inverse of slot when no coded bit is repeated (modulation.inverse_slot_map)
 
 
 @lru_cache(maxsize=64)
@@ -108,7 +109,8 @@ def _coding_plan(fmt: PsschFormat, rv: int) -> _CodingPlan:
     perm = channel_interleaver.permutation(fmt.coded_bits, fmt.modulation_order, fmt.n_symbols)
     slot = np.ascontiguousarray(coded_slot[perm[:sent_bits]])
     slot.setflags(write=False)
-    return _CodingPlan(seg, slot, tuple(offsets), offset, "24B" if seg.c > 1 else "24A", turbo.interleaver(seg.k_plus))
+    return _CodingPlan(seg, slot, tuple(offsets), offset, "24B" if seg.c > 1 else "24A", turbo.interleaver(seg.k_plus),
+                       modulation.inverse_slot_map(slot, offset))
 
 
 def encode(tb_bits: np.ndarray, fmt: PsschFormat, n_id_x: int, n_ssf: int, retransmission: int = 0) -> np.ndarray:
@@ -132,7 +134,7 @@ def encode(tb_bits: np.ndarray, fmt: PsschFormat, n_id_x: int, n_ssf: int, retra
                     seg.crc_len, crc._TABLES["24A"], crc._TABLES["24B"], streams)
     c = scrambling.sequence(scrambling_init(n_id_x, n_ssf), plan.slot.size)
     symbols = modulation.modulate_gather_checked(streams, plan.slot, c, fmt.scheme).reshape(SENT_SYMBOLS, fmt.n_subcarriers)
-    return sfft.fft(symbols, axis=-1, norm="ortho", overwrite_x=True)  # transform precoding (36.211 §5.3.3)
+    return unitary_fft(symbols, True, in_place=True)  # transform precoding (36.211 §5.3.3)
 
 
 _CRC24A_POLY = crc._POLYNOMIALS["24A"][1]
@@ -189,21 +191,26 @@ def decode(
     if inv_nv.shape != (SENT_SYMBOLS, 1) or not np.all(inv_nv > 0):
         raise ValueError("noise_var must hold one positive value per PSSCH symbol")
     sign = scrambling.descrambling_signs(scrambling_init(n_id_x, n_ssf), plan.slot.size)
-    soft = np.zeros(plan.size, dtype=np.float32)
-    modulation.soft_scatter_checked(y, inv_nv, fmt.scheme, plan.slot, sign, soft)
+    if plan.source is not None:
+        soft = np.empty(plan.size, dtype=np.float32)
+        modulation.soft_gather_checked(y, inv_nv, fmt.scheme, plan.source, sign, soft)
+    else:  # repetition: sum the LLRs of each repeated coded bit
+        soft = np.zeros(plan.size, dtype=np.float32)
+        modulation.soft_scatter_checked(y, inv_nv, fmt.scheme, plan.slot, sign, soft)
     if seg.filler:
         d_len = seg.block_sizes[0] + 4
         soft[: seg.filler] = ratematch.FILLER_LLR  # d(0) and d(1) of the filler bits: known zeros
         soft[d_len: d_len + seg.filler] = ratematch.FILLER_LLR
-    decoded = []
-    for k, offset in zip(seg.block_sizes, plan.offsets):
+    parts = []
+    for r, (k, offset) in enumerate(zip(seg.block_sizes, plan.offsets)):
         d_len = k + 4
         bits, _, ok = turbo.decode_crc(soft[offset: offset + 3 * d_len].reshape(3, d_len), plan.block_crc,
                                        iterations, algorithm)
         if not ok and seg.c > 1:
             return None
-        decoded.append(bits)
-    bits, blocks_ok = segmentation.desegment(decoded, seg)
-    if not (blocks_ok and crc.check(bits, "24A")):
+        # Code block desegmentation (inverse of 36.212 §5.1.2): filler and CRC24B removed.
+        parts.append(bits[(seg.filler if r == 0 else 0): k - seg.crc_len])
+    bits = parts[0] if len(parts) == 1 else np.concatenate(parts)
+    if crc.remainder_checked(bits, "24A") != 0:
         return None
     return bits[: fmt.tbs]

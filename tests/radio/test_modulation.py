@@ -3,7 +3,16 @@ import numpy as np
 import pytest
 from scipy.special import erfc
 
-from radio.modulation import BITS_PER_SYMBOL, demodulate, demodulate_scatter, modulate, modulate_gather
+from radio.modulation import (
+    BITS_PER_SYMBOL,
+    demodulate,
+    demodulate_scatter,
+    inverse_slot_map,
+    modulate,
+    modulate_gather,
+    soft_gather_checked,
+    soft_scatter_checked,
+)
 from radio.theory import gray_qam_ber
 
 
@@ -139,3 +148,20 @@ def test_modulate_gather_is_modulate_of_the_gathered_scrambled_bits(scheme):
         modulate_gather(src, slot + 500, scramble, scheme)
     with pytest.raises(ValueError):
         modulate_gather(src, slot[:-1], scramble[:-1], scheme)
+
+
+@pytest.mark.parametrize("scheme", BITS_PER_SYMBOL)
+def test_soft_gather_equals_the_scatter_for_a_one_to_one_map(scheme):
+    q = BITS_PER_SYMBOL[scheme]
+    rng = np.random.default_rng(6)
+    y = (rng.standard_normal((9, 24)) + 1j * rng.standard_normal((9, 24))).astype(np.complex64)
+    inv_nv = rng.uniform(0.5, 4.0, (9, 1)).astype(np.float32)
+    n = y.size * q
+    slot = rng.permutation(2 * n)[:n]
+    sign = rng.choice([-1.0, 1.0], n).astype(np.float32)
+    scattered = np.zeros(2 * n, dtype=np.float32)
+    soft_scatter_checked(y, inv_nv, scheme, slot, sign, scattered)
+    gathered = np.full(2 * n, np.nan, dtype=np.float32)
+    soft_gather_checked(y, inv_nv, scheme, inverse_slot_map(slot, 2 * n), sign, gathered)
+    np.testing.assert_array_equal(gathered, scattered)
+    assert inverse_slot_map(np.array([0, 3, 3]), 5) is None
