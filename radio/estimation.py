@@ -33,7 +33,7 @@ from radio.numerology import (
     SYMBOLS_PER_SUBFRAME,
     Numerology,
 )
-from radio.ofdm import check_subframe_samples, transform_deprecode, unitary_fft
+from radio.ofdm import all_finite, check_subframe_samples, transform_deprecode, unitary_fft
 
 __all__ = [
     "ChannelEstimate",
@@ -631,7 +631,8 @@ def correct_cfo(samples, cfo_hz: float, sample_rate_hz: float) -> np.ndarray:
     x = np.asarray(samples)
     if x.ndim != 1 or not np.iscomplexobj(x):
         raise ValueError(f"samples must be a 1-D complex array, got shape {x.shape}, dtype {x.dtype}")
-    if not np.isfinite(x).all():
+    x = np.ascontiguousarray(x)
+    if not all_finite(x.view(x.real.dtype)):
         raise ValueError("samples contains NaN or infinite values")
     cfo_hz, sample_rate_hz = float(cfo_hz), float(sample_rate_hz)
     if not math.isfinite(cfo_hz):
@@ -640,17 +641,33 @@ def correct_cfo(samples, cfo_hz: float, sample_rate_hz: float) -> np.ndarray:
         raise ValueError(f"sample_rate_hz must be positive, got {sample_rate_hz}")
     if cfo_hz == 0.0:
         return x.astype(np.complex64)
-    return (x * _phasor(-cfo_hz / sample_rate_hz, x.size)).astype(np.complex64)
+    out = np.empty(x.size, dtype=np.complex64)
+    _rotate(x, -cfo_hz / sample_rate_hz, out)
+    return out
 
 
-def _phasor(cycles_per_sample: float, n: int) -> np.ndarray:
-    """exp(j 2 pi c i), i < n, as complex64: outer product of a coarse and a fine table of 128."""
-    block = 128
-    rows = -(-n // block)
-    # Phases in cycles reduced modulo 1 keep float64 precision for long buffers.
-    coarse = np.exp(2j * np.pi * np.mod(cycles_per_sample * block * np.arange(rows), 1.0))
-    fine = np.exp(2j * np.pi * cycles_per_sample * np.arange(block))
-    return (coarse[:, None] * fine[None, :]).astype(np.complex64).reshape(-1)[:n]
+_PHASOR_BLOCK = 128
+
+
+@njit(cache=True, nogil=True, error_model="numpy", boundscheck=False, fastmath=True)
+def _rotate(x, cycles_per_sample, out):
+    """out[i] = x[i] exp(j 2 pi c i): the phasor is the complex64 product of a coarse factor per block
+    of 128 samples and a fine table of 128, their phases in cycles reduced modulo 1 so that float64
+    keeps its precision over long buffers."""
+    block = _PHASOR_BLOCK
+    fine = np.empty(block, dtype=np.complex128)
+    for i in range(block):
+        fine[i] = np.exp(2j * np.pi * (cycles_per_sample * i))
+    phasor = np.empty(block, dtype=np.complex64)
+    for r in range(-(-x.size // block)):
+        phase = cycles_per_sample * block * r
+        c = np.exp(2j * np.pi * (phase - np.floor(phase)))
+        for i in range(block):
+            phasor[i] = c * fine[i]
+        seg = x[r * block: (r + 1) * block]
+        dst = out[r * block: (r + 1) * block]
+        for i in range(seg.size):
+            dst[i] = seg[i] * phasor[i]
 
 
 def estimate_timing(samples, numerology: Numerology, max_delay_samples: int | None = None,
