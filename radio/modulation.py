@@ -269,7 +269,7 @@ def soft_gather_checked(y: np.ndarray, inv_nv: np.ndarray, scheme: str, source: 
 def inverse_slot_map(slot: np.ndarray, size: int) -> np.ndarray | None:
     """For a slot map of n LLRs into `size` slots hitting no slot twice: per slot, the LLR that lands
     there, or n for none (read-only); None when some slot takes several LLRs (repetition)."""
-    source = np.full(size, slot.size, dtype=np.int64)
+    source = np.full(size, slot.size, dtype=np.int32 if slot.size < 2**31 else np.int64)
     source[slot] = np.arange(slot.size)
     if np.count_nonzero(source < slot.size) != slot.size:
         return None

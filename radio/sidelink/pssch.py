@@ -107,7 +107,7 @@ def _coding_plan(fmt: PsschFormat, rv: int) -> _CodingPlan:
         offset += 3 * d_len
     sent_bits = SENT_SYMBOLS * fmt.n_subcarriers * fmt.modulation_order  # format 0: the guard's bits are punctured
     perm = channel_interleaver.permutation(fmt.coded_bits, fmt.modulation_order, fmt.n_symbols)
-    slot = np.ascontiguousarray(coded_slot[perm[:sent_bits]])
+    slot = coded_slot[perm[:sent_bits]].astype(np.int32)  # int32 halves the cached maps, at the same speed
     slot.setflags(write=False)
     return _CodingPlan(seg, slot, tuple(offsets), offset, "24B" if seg.c > 1 else "24A", turbo.interleaver(seg.k_plus),
                        modulation.inverse_slot_map(slot, offset))
