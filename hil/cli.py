@@ -241,7 +241,8 @@ def bridge_main(argv: list[str]) -> int:
     settings = BridgeSettings(duration_ms=scenario.run.duration_ms, state_address=args.bridge_state,
                               command_address=args.bridge_command, mode=scenario.run.mode,
                               peer_timeout_s=scenario.run.peer_timeout_s,
-                              trajectory_every_ms=scenario.world.trajectory_every_ms, emulator=not args.no_emulator)
+                              trajectory_every_ms=scenario.world.trajectory_every_ms,
+                              control_period_ms=scenario.world.control_period_ms, emulator=not args.no_emulator)
     return run_bridge(scenario.world_spec(), settings, args.out or Path("out") / scenario.name)
 
 

@@ -104,8 +104,10 @@ class WorldConfig:
     vehicle_length_m: float = 5.0
     accel_limits_mps2: tuple[float, float] = (-2.94, 4.0)
     trajectory_every_ms: int = 10
+    control_period_ms: int = 10  # vehicles command an acceleration every this many steps (held between)
 
     def _validate(self, at: str) -> None:
+        _require(1 <= self.control_period_ms <= 1000, f"{at}.control_period_ms", "must be in 1..1000")
         _require(self.kind in ("none", "sumo", "kinematics"), f"{at}.kind", "must be 'none', 'sumo' or 'kinematics'")
         _require(self.interface in ("libsumo", "traci"), f"{at}.interface", "must be 'libsumo' or 'traci'")
         _require(not self.traci_host or self.interface == "traci", f"{at}.traci_host", "needs interface = 'traci'")
@@ -299,6 +301,7 @@ class Scenario:
             traffic=self.traffic_of(vehicle),
             processing_latency_ms=vehicle.processing_latency_ms,
             controller=self._controller(vehicle),
+            control_period_ms=self.world.control_period_ms,
         )
 
     def _controller(self, vehicle: VehicleConfig):

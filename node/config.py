@@ -22,3 +22,4 @@ class NodeConfig:
     traffic: TrafficConfig
     processing_latency_ms: int = 0
     controller: GapKeeping | None = None  # None: this vehicle commands nothing (or there is no bridge)
+    control_period_ms: int = 10  # the bridge takes a command on steps k % period == 0

@@ -3,7 +3,8 @@ subframe, in lockstep with the channel emulator (ARCHITECTURE.md, "the subframe 
 ZMQ front end to GNU Radio and a USRP. With a bridge (sumo_bridge: SUMO or the kinematic world) the
 vehicle also reads its true state_k before building TX_k and sends command_k, its controller's
 acceleration decided on state_k and everything decoded up to RX_{k-1}, as soon as it has both: right
-after decoding RX_{k-1}. So the bridge steps k -> k+1 while the emulator computes RX_k, off the
+after decoding RX_{k-1} (on control steps only, k a multiple of control_period_ms; the acceleration
+holds in between). So the bridge steps k -> k+1 while the emulator computes RX_k, off the
 subframe's critical path (the bridge applies command_k before its step k+1).
 
 The event log `vehicle-<id>.csv` is written as the run goes (flushed every 100 subframes and on every
@@ -115,6 +116,7 @@ def run_node(config: NodeConfig, front, out_dir: Path, bridge=None) -> int:
                 bridge.handshake(STARTUP_TIMEOUT_S)
                 state = bridge.state(0, STARTUP_TIMEOUT_S)
             send(0)
+            period = config.control_period_ms
             if bridge is not None and last > 0:
                 bridge.command(0, node_id, controller_command(config, state))
             for k in range(config.duration_ms):
@@ -128,7 +130,7 @@ def run_node(config: NodeConfig, front, out_dir: Path, bridge=None) -> int:
                     send(k + 1)
                 if received.samples is not None:
                     log.writerows(radio.receive(k, received.samples))
-                if bridge is not None and k + 1 < last:
+                if bridge is not None and k + 1 < last and (k + 1) % period == 0:
                     bridge.command(k + 1, node_id, controller_command(config, state))
                 completed = k + 1
                 if k % 100 == 99:

@@ -2,14 +2,18 @@
 time, publishes every vehicle's true state and applies the accelerations the vehicles command.
 
 Lockstep (ARCHITECTURE.md, "the subframe cycle"): state_0 goes out once every peer is ready; then for
-k = 0 .. duration-2 the bridge waits for every vehicle's command_k, applies them, steps the world and
-publishes state_{k+1}. Paced: the same loop against the wall clock, 1 ms per step; a command that is
+k = 0 .. duration-2 the bridge steps the world and publishes state_{k+1}, having first waited, on
+every control step (k a multiple of `control_period_ms`), for every vehicle's command_k and applied
+it. Between control steps each vehicle's last acceleration holds (zero-order hold, as a vehicle's
+actuator interface at the paper's 10 ms control interval would); with a period of 1 every vehicle
+commands every step. Waiting for 32 command messages costs more than the SUMO step itself, which is
+why the period is a scenario setting rather than fixed at 1 ms. Paced: the same loop against the wall clock, 1 ms per step; a command that is
 not there in time is not waited for (the vehicle's last one holds) and is counted late, as is a step
 the bridge itself could not make on time.
 
 Sockets (bound, loopback by default): a PUB for `sync`/`state`/`end` (one send reaches every peer),
 a ROUTER for `ready`/`command` from DEALERs whose routing id is `node-<id>` or `emulator` (see
-sumo_bridge.protocol). A rejected command (malformed, NaN, out of the vehicle's limits, unknown
+sumo_bridge.protocol). A command for a later step is kept until the bridge gets there. A rejected command (malformed, NaN, out of the vehicle's limits, unknown
 vehicle, wrong version or step) is answered with an `error` naming the field and counted; lockstep
 keeps waiting for a valid one, so a peer that only sends bad commands ends the run by timeout.
 
@@ -37,6 +41,8 @@ EXIT_OK, EXIT_PEER_TIMEOUT, EXIT_WORLD_FAILED, EXIT_BIND_FAILED = 0, 3, 4, 5
 EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143
 STARTUP_TIMEOUT_S = 120.0  # vehicles compile numba kernels on a cold cache before they say ready
 SYNC_EVERY_S = 0.02
+MAX_EARLY_STEPS = 10_000
+_NOBLOCK, _RCVMORE = 1, 13  # zmq.NOBLOCK, zmq.RCVMORE as plain ints: pyzmq's enum wrapping costs ~1 us a call  # a command this far ahead is kept for its step; further is an error
 TRAJECTORY_FIELDS = ("k", "vehicle", "x_m", "y_m", "z_m", "speed_mps", "accel_mps2", "heading_rad", "lane",
                      "gap_m", "front")
 
@@ -51,6 +57,7 @@ class BridgeSettings:
     mode: str = "lockstep"
     peer_timeout_s: float = 10.0
     trajectory_every_ms: int = 10
+    control_period_ms: int = 10  # vehicles command on steps k % period == 0
     emulator: bool = True  # wait for the emulator's `ready` too
 
 
@@ -78,6 +85,7 @@ class _BridgeProcess:
         self.late_commands = 0
         self.late_steps = 0
         self.collisions: list[dict] = []
+        self.early: dict[int, dict] = {}  # step -> {vehicle: acceleration} sent ahead of the bridge
         self.loop_s = 0.0
         self.world: World | None = None
         self.context = zmq.Context()
@@ -116,18 +124,28 @@ class _BridgeProcess:
             pass  # the peer is gone: its silence will end the run
 
     def receive(self, timeout_ms: int):
-        """(routing id, decoded message) or None after timeout_ms; a bad message is rejected here."""
-        if not self.router.poll(timeout_ms):
-            return None
-        peer, *frames = self.router.recv_multipart()
+        """(routing id, decoded message) or None: a queued message first, else wait up to timeout_ms.
+        A bad message is rejected here (and None returned)."""
+        zmq = self.zmq
+        router = self.router
+        try:
+            peer = router.recv(_NOBLOCK)
+        except zmq.Again:
+            if not router.poll(timeout_ms):
+                return None
+            peer = router.recv(_NOBLOCK)
+        # Two plain recv calls: recv_multipart's per-frame option queries cost more than the message.
+        frames = [peer, router.recv(_NOBLOCK)]
+        while router.getsockopt(_RCVMORE):
+            frames.append(router.recv(_NOBLOCK))
         if peer not in self.peers:
             self.reject(peer, "routing_id", f"routing id {peer!r} is no peer of this run "
                                             f"(expected node-<id> for ids {sorted(self.vehicles)}, or emulator)")
             return None
         try:
-            if len(frames) != 1:
-                raise ProtocolError(f"expected one frame, got {len(frames)}", sender=peer.decode())
-            return peer, decode(frames[0], peer.decode())
+            if len(frames) != 2:
+                raise ProtocolError(f"expected one frame, got {len(frames) - 1}", sender=peer.decode())
+            return peer, decode(frames[1], peer.decode())
         except ProtocolError as exc:
             self.reject(peer, exc.field or "message", str(exc))
             return None
@@ -153,13 +171,14 @@ class _BridgeProcess:
     def commands(self, k: int) -> dict:
         """{vehicle: acceleration or None}: every vehicle's command_k (lockstep), or what arrived by
         the step's deadline (paced)."""
+        if k % self.settings.control_period_ms:
+            return {}  # not a control step: everyone's acceleration holds
         paced = self.settings.mode == "paced"
-        pending = set(self.vehicles)
-        got: dict = {}
+        got: dict = self.early.pop(k, {})
+        pending = self.vehicles - set(got)
         timeout = self.settings.peer_timeout_s
         deadline = (self.t0 + (k + 1) * 1e-3) if paced else time.monotonic() + timeout
         while pending:
-            self.check_stop()
             left = deadline - time.monotonic()
             if left <= 0:
                 if paced:
@@ -170,6 +189,7 @@ class _BridgeProcess:
                             f"{', '.join(str(v) for v in sorted(pending))}")
             received = self.receive(max(0, int(min(left, 0.2) * 1000)))
             if received is None:
+                self.check_stop()
                 continue
             peer, message = received
             if message["type"] == "ready":
@@ -185,15 +205,22 @@ class _BridgeProcess:
                 continue
             if command.k < k and paced:
                 continue  # a late command for a step already taken
-            if command.k != k:
-                self.reject(peer, "k", f"field 'k' is {command.k}, the bridge is at step {k}")
+            if (k < command.k <= k + MAX_EARLY_STEPS and command.k % self.settings.control_period_ms == 0
+                    and command.vehicle not in self.early.get(command.k, {})):
+                self.early.setdefault(command.k, {})[command.vehicle] = command.accel_mps2  # a peer ahead of us
+                continue
+            if command.k != k or command.vehicle in got or command.k % self.settings.control_period_ms:
+                self.reject(peer, "k", f"field 'k' is {command.k}, the bridge is at step {k} (control steps are "
+                                       f"multiples of {self.settings.control_period_ms}"
+                                       f"{'; a second command' if command.vehicle in got else ''})")
                 continue
             got[command.vehicle] = command.accel_mps2
             pending.discard(command.vehicle)
         return got
 
     def publish(self, state) -> None:
-        self.pub.send(encode_state(state), copy=False)
+        self.check_stop()
+        self.pub.send(encode_state(state))  # a copy: cheaper than tracking a zero-copy frame this small
         for a, b in state.collisions:
             self.collisions.append({"k": state.k, "vehicles": [a, b]})
             self.log(f"collision at step {state.k}: vehicles {a} and {b}")

@@ -178,13 +178,17 @@ def command_from_message(message: dict, sender: str, vehicles, limits=None) -> C
     """A Command from a decoded `command` message. `vehicles`: the ids the bridge drives; `limits`:
     {vehicle: (low, high)} per-axis acceleration bounds (m/s^2): a value outside them is rejected,
     so a controller that forgets its saturation is caught rather than silently clipped."""
+    k, vehicle, value = message.get("k"), message.get("vehicle"), message.get("accel_mps2")
+    # The common case, checked in a few comparisons (a NaN fails them and takes the full path below).
+    if (message.get("type") == "command" and type(k) is int and type(vehicle) is int and vehicle in vehicles
+            and (value is None or (type(value) is float and (limits is None or limits[vehicle][0] <= value <= limits[vehicle][1])))):
+        return Command(k, vehicle, value)
     if message.get("type") != "command":
         raise ProtocolError(f"expected a command, got {message.get('type')!r}", field="type", sender=sender)
     k = _int(message, "k", sender)
     vehicle = _int(message, "vehicle", sender)
     if vehicle not in vehicles:
         raise ProtocolError(f"unknown vehicle {vehicle} (known: {sorted(vehicles)})", field="vehicle", sender=sender)
-    value = message.get("accel_mps2")
     if value is None:
         return Command(k, vehicle, None)
     numbers = value if isinstance(value, list) else [value]

@@ -21,7 +21,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
-from traci.constants import (VAR_ACCELERATION, VAR_ANGLE, VAR_LANE_ID, VAR_LANEPOSITION, VAR_POSITION3D,
+from traci.constants import (VAR_ANGLE, VAR_LANE_ID, VAR_LANEPOSITION, VAR_POSITION3D,
                              VAR_SPEED)
 
 from sumo_bridge.network import Placement, build_highway, sumo_binary, sumo_id, write_routes
@@ -29,7 +29,7 @@ from sumo_bridge.protocol import WorldState
 from sumo_bridge.world import STEP_S, WorldSpec
 
 # What the bridge reads of each vehicle each step, in this order.
-_READ = (VAR_POSITION3D, VAR_SPEED, VAR_ACCELERATION, VAR_ANGLE, VAR_LANE_ID, VAR_LANEPOSITION)
+_READ = (VAR_POSITION3D, VAR_SPEED, VAR_ANGLE, VAR_LANE_ID, VAR_LANEPOSITION)
 
 
 class SumoError(RuntimeError):
@@ -55,6 +55,8 @@ class SumoWorld:
         self._speed = np.zeros(len(self.ids))
         self._sim = None
         self._getters = ()
+        self._ids = np.array(self.ids, dtype=np.int32)
+        self._lane_index: dict[str, tuple[int, int]] = {}
         self._label = None
         self.k = 0
 
@@ -169,14 +171,14 @@ class SumoWorld:
         self.k += 1
         return self._read()
 
-    def _fetch(self) -> list[tuple]:
-        """(position, speed, acceleration, angle, lane id, lane position) per vehicle, scenario order."""
+    def _fetch(self) -> list[list]:
+        """Columns [positions, speeds, angles, lane ids, lane positions], vehicles in scenario order."""
         vehicle = self._sim.vehicle
         try:
             if self._sim is _libsumo():
-                return list(zip(*[[g(s) for s in self._sid] for g in self._getters]))
+                return [[g(s) for s in self._sid] for g in self._getters]
             results = vehicle.getAllSubscriptionResults()
-            return [tuple(results[s][var] for var in _READ) for s in self._sid]
+            return [[results[s][var] for s in self._sid] for var in _READ]
         except (KeyError, Exception) as exc:
             present = set(vehicle.getIDList())
             gone = [v for v, s in zip(self.ids, self._sid) if s not in present]
@@ -185,27 +187,37 @@ class SumoWorld:
             raise SumoError(f"SUMO at step {self.k}: {_message(exc)}") from None
 
     def _read(self) -> WorldState:
-        rows = self._fetch()
-        n = len(rows)
-        position = np.array([r[0] for r in rows], dtype=float)
-        speed = np.array([r[1] for r in rows], dtype=float)
-        heading = np.radians(90.0 - np.array([r[3] for r in rows], dtype=float))  # SUMO: 0 = north, clockwise
-        lane = np.array([int(r[4].rpartition("_")[2]) for r in rows], dtype=np.int32)
+        position, speed, angle, lane_ids, lane_pos = self._fetch()
+        n = len(speed)
+        position = np.array(position, dtype=float)
+        speed = np.array(speed, dtype=float)
+        heading = np.radians(90.0 - np.array(angle, dtype=float))  # SUMO: 0 = north, clockwise
+        lanes = self._lane_index
+        for lane_id in lane_ids:
+            if lane_id not in lanes:
+                lanes[lane_id] = (len(lanes), int(lane_id.rpartition("_")[2]))  # (key, index within its edge)
+        keys = np.array([lanes[i][0] for i in lane_ids])
+        lane = np.array([lanes[i][1] for i in lane_ids], dtype=np.int32)
+        lane_pos = np.array(lane_pos, dtype=float)
+        # Sort by (lane, position along it); each vehicle's front is the next one in its lane.
+        order = np.lexsort((lane_pos, keys))
+        behind, ahead = order[:-1], order[1:]
+        same = keys[behind] == keys[ahead]
+        behind, ahead = behind[same], ahead[same]
         gap = np.full(n, math.nan)
+        gap[behind] = lane_pos[ahead] - self.spec.vehicle_length_m - lane_pos[behind]
         front = np.full(n, -1, dtype=np.int32)
-        order = sorted(range(n), key=lambda i: (rows[i][4], rows[i][5]))
-        for behind, ahead in zip(order, order[1:]):
-            if rows[behind][4] == rows[ahead][4]:
-                gap[behind] = rows[ahead][5] - self.spec.vehicle_length_m - rows[behind][5]
-                front[behind] = self.ids[ahead]
+        front[behind] = self._ids[ahead]
         collisions = ()
         if self._sim.simulation.getCollidingVehiclesNumber():
             collisions = tuple((_vehicle(c.collider), _vehicle(c.victim)) for c in self._sim.simulation.getCollisions())
+        # SUMO's own getAcceleration is this same difference of its speeds over the step (one read less)
+        accel = (speed - self._speed) / STEP_S if self.k else np.zeros(n)
         self._speed = speed
         state = WorldState(
-            k=self.k, ids=np.array(self.ids, dtype=np.int32), position_m=position,
+            k=self.k, ids=self._ids, position_m=position,
             velocity_mps=np.stack([speed * np.cos(heading), speed * np.sin(heading), np.zeros(n)], axis=1),
-            speed_mps=speed, accel_mps2=np.array([r[2] for r in rows], dtype=float),
+            speed_mps=speed, accel_mps2=accel,
             heading_rad=heading, lane=lane, gap_m=gap, front=front, collisions=collisions,
         )
         return state
@@ -239,6 +251,6 @@ def _libsumo_getters():
     the Python wrappers around them double the cost of the 6 x 32 reads per step."""
     import libsumo
 
-    names = ("getPosition3D", "getSpeed", "getAcceleration", "getAngle", "getLaneID", "getLanePosition")
+    names = ("getPosition3D", "getSpeed", "getAngle", "getLaneID", "getLanePosition")
     compiled = getattr(libsumo, "_libsumo", None)
     return tuple(getattr(compiled, f"vehicle_{n}", None) or getattr(libsumo.vehicle, n) for n in names)

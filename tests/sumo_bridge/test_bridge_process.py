@@ -99,6 +99,7 @@ def test_same_scenario_same_trajectory_across_runs(tmp_path):
 def bridge_process(tmp_path):
     path = tmp_path / "two.toml"
     path.write_text(SUMO_PLATOON.format(duration=1000, every=1).replace("peer_timeout_s = 20.0", "peer_timeout_s = 3.0")
+                    .replace("[world]\n", "[world]\ncontrol_period_ms = 1\n")
                     .replace("vehicles = [1, 2, 3]\ngaps_m = [10.0, 10.0]", "vehicles = [1, 2]\ngaps_m = [10.0]")
                     .replace('[[vehicles]]\nid = 3\ncontroller = "gap_keeping"\n', ""))
     state, command = free_tcp_address(), free_tcp_address()
