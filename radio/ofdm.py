@@ -255,9 +255,11 @@ class ScFdmaDemodulator:
         # compensated, is the FFT of the window from the CP end circularly rotated by d: samples
         # m < N - d from the body, the last d from the CP's end. The half-subcarrier shift is undone
         # with exp(-j pi m / N), m the sample's position relative to the CP end (negative in the CP).
+        # Multiplying by exp(j 2 pi (K/2) m / N) as well shifts the spectrum by K/2 bins, so that the FFT's
+        # first K bins are the grid's subcarriers k = 0 .. K - 1 (bin k - K/2 mod N before the shift).
         m = np.arange(n)
         m = np.where(m < n - d, m, m - n)
-        self._derotate = np.exp(-1j * np.pi * m / n).astype(np.complex64)
+        self._derotate = np.exp(1j * np.pi * (2 * self._half - 1) * m / n).astype(np.complex64)
         self._starts = np.array([lay.body_start(slot) + i * lay.stride
                                  for slot, n_sent in enumerate(_SENT_PER_SLOT) for i in range(n_sent)], dtype=np.int64)
         total = numerology.samples_per_subframe
@@ -278,16 +280,14 @@ class ScFdmaDemodulator:
             raise ValueError(
                 f"timing_offset must be in {self.min_timing_offset}..{self.max_timing_offset} samples "
                 f"(data symbols inside the subframe), got {tau}")
-        return self._demodulate(x, tau)
+        return np.ascontiguousarray(self._demodulate(x, tau)[:, :num.n_subcarriers])
 
     def _demodulate(self, x: np.ndarray, tau: int = 0) -> np.ndarray:
-        """demodulate() of samples already validated (check_subframe_samples) and an offset in range."""
-        half, n = self._half, self._layout.n
-        win = np.empty((GUARD_SYMBOL, n), dtype=np.complex64)
-        _demod_windows(x, self._starts + tau if tau else self._starts, self._derotate, n - self.window_advance, win)
-        spec = unitary_fft(win, True, in_place=True)
-        out = np.empty((SYMBOLS_PER_SUBFRAME, self.numerology.n_subcarriers), dtype=np.complex64)
-        out[:GUARD_SYMBOL, :half] = spec[:, n - half:]
-        out[:GUARD_SYMBOL, half:] = spec[:, :half]
-        out[GUARD_SYMBOL] = 0
-        return out
+        """demodulate() of samples already validated (check_subframe_samples) and an offset in range,
+        as a (14, N_FFT) array whose first 12 N_RB columns are the grid (no copy out of the FFT buffer)."""
+        n = self._layout.n
+        buf = np.empty((SYMBOLS_PER_SUBFRAME, n), dtype=np.complex64)
+        _demod_windows(x, self._starts + tau if tau else self._starts, self._derotate, n - self.window_advance, buf)
+        unitary_fft(buf[:GUARD_SYMBOL], True, in_place=True)
+        buf[GUARD_SYMBOL] = 0
+        return buf
