@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	$(VENV)/bin/hil link pssch --mcs 21 --transmission-format 1 --payload-bytes 300 --snr-db 8:13:0.5 --max-frames 300 --out out/demo
-	$(VENV)/bin/hil run scenarios/highway_platoon.toml --set run.duration_ms=500 --out out/demo/highway_platoon
+	$(VENV)/bin/hil run scenarios/sumo_platoon.toml --set run.duration_ms=3000 --out out/demo/sumo_platoon
 
 test: $(STAMP)
 	$(PY) -m pytest

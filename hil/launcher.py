@@ -72,7 +72,7 @@ def _stop_all(processes: dict[str, subprocess.Popen], already_signalled: bool = 
 
 def launch(scenario_path: Path, overrides: list[str], scenario: Scenario, run_dir: Path, progress=None) -> RunOutcome:
     """Run the testbed; `progress(subframes_done)` is called as the emulator reports."""
-    from hil.plots import plot_prr_by_distance
+    from hil.plots import plot_prr_by_distance, plot_trajectory
     from hil.results import compute_metrics
 
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -136,4 +136,13 @@ def launch(scenario_path: Path, overrides: list[str], scenario: Scenario, run_di
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
     if metrics["attempts"]:
         plot_prr_by_distance(metrics, run_dir / "prr_by_distance.png", scenario.name)
+    if (run_dir / "trajectory.csv").exists():
+        plot_trajectory(run_dir / "trajectory.csv", run_dir / "trajectory.png", scenario.name)
+    bridge = run_dir / "bridge.json"
+    if bridge.exists():
+        try:
+            metrics["collisions"] = json.loads(bridge.read_text())["collisions"]
+        except (ValueError, KeyError):
+            metrics["collisions"] = None
+        (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
     return RunOutcome(code, message, run_dir, metrics)

@@ -69,3 +69,34 @@ def plot_prr_by_distance(metrics: dict, path: Path, title: str) -> Path:
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def plot_trajectory(trajectory_csv: Path, path: Path, title: str) -> Path | None:
+    """Speed and gap to the vehicle in front against time, one line per vehicle, from the bridge's
+    trajectory.csv (None if it holds no rows)."""
+    import csv
+
+    series: dict[int, list[tuple[float, float, float]]] = {}
+    with trajectory_csv.open(newline="") as handle:
+        for row in csv.DictReader(handle):
+            series.setdefault(int(row["vehicle"]), []).append(
+                (int(row["k"]) / 1000, float(row["speed_mps"]), float(row["gap_m"])))
+    if not series:
+        return None
+    fig, (speed_ax, gap_ax) = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
+    for vehicle, rows in sorted(series.items()):
+        t, v, g = zip(*rows)
+        speed_ax.plot(t, v, label=f"vehicle {vehicle}")
+        if not all(math.isnan(x) for x in g):
+            gap_ax.plot(t, g, label=f"vehicle {vehicle}")
+    speed_ax.set_ylabel("speed (m/s)")
+    gap_ax.set_ylabel("gap to the vehicle in front (m)")
+    gap_ax.set_xlabel("time (s)")
+    for ax in (speed_ax, gap_ax):
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    speed_ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

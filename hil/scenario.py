@@ -302,6 +302,7 @@ class Scenario:
             processing_latency_ms=vehicle.processing_latency_ms,
             controller=self._controller(vehicle),
             control_period_ms=self.world.control_period_ms,
+            world_kind=self.world.kind,
         )
 
     def _controller(self, vehicle: VehicleConfig):

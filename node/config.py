@@ -22,4 +22,5 @@ class NodeConfig:
     traffic: TrafficConfig
     processing_latency_ms: int = 0
     controller: GapKeeping | None = None  # None: this vehicle commands nothing (or there is no bridge)
+    world_kind: str = "none"  # what moves the vehicle: none, sumo (lane-bound), kinematics (free 3-D)
     control_period_ms: int = 10  # the bridge takes a command on steps k % period == 0

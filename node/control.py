@@ -13,6 +13,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 
 @dataclass(frozen=True)
 class GapKeeping:
@@ -30,3 +32,15 @@ class GapKeeping:
         a = self.gap_gain * (gap_m - self.desired_gap_m) + self.speed_gain * (front_speed_mps - speed_mps)
         low, high = self.accel_limits_mps2
         return min(max(a, low), high)
+
+    def accel_vector(self, gap_m: float, toward_front: np.ndarray, velocity_mps: np.ndarray,
+                     front_velocity_mps: np.ndarray) -> tuple[float, float, float]:
+        """The same law in 3-D (the UAV formation): the gap term pulls along the unit vector toward
+        the vehicle ahead, the speed term matches its velocity vector; each axis clipped to the limits."""
+        norm = float(np.linalg.norm(toward_front))
+        if math.isnan(gap_m) or norm == 0.0:
+            return (0.0, 0.0, 0.0)
+        a = self.gap_gain * (gap_m - self.desired_gap_m) * toward_front / norm + self.speed_gain * (
+            front_velocity_mps - velocity_mps)
+        low, high = self.accel_limits_mps2
+        return tuple(float(x) for x in np.clip(a, low, high))

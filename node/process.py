@@ -81,6 +81,12 @@ def controller_command(config: NodeConfig, state: WorldState):
         return None
     me = state.index(config.node_id)
     front = int(state.front[me])
+    if config.world_kind == "kinematics":  # free 3-D motion: a vector command
+        if front < 0:
+            return (0.0, 0.0, 0.0)
+        ahead = state.index(front)
+        return config.controller.accel_vector(float(state.gap_m[me]), state.position_m[ahead] - state.position_m[me],
+                                              state.velocity_mps[me], state.velocity_mps[ahead])
     if front < 0:
         return 0.0
     return config.controller.accel(float(state.gap_m[me]), float(state.speed_mps[me]),
