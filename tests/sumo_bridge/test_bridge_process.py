@@ -233,3 +233,49 @@ def test_gui_needs_a_display(tmp_path):
     result = subprocess.run([*HIL, "run", str(path), "--gui", "--out", str(tmp_path / "run")], capture_output=True,
                             text=True, env=env, timeout=60)
     assert result.returncode == 2 and "display" in result.stderr
+
+
+def test_paced_bridge_keeps_the_wall_clock_and_counts_late_commands(tmp_path):
+    path = tmp_path / "paced.toml"
+    path.write_text(SUMO_PLATOON.format(duration=500, every=1).replace('seed = 2', 'seed = 2\nmode = "paced"'))
+    state, command = free_tcp_address(), free_tcp_address()
+    out = tmp_path / "bridge"
+    proc = subprocess.Popen([*HIL, "bridge", str(path), "--out", str(out), "--bridge-state", state,
+                             "--bridge-command", command, "--no-emulator"], stderr=subprocess.PIPE, text=True)
+    peers = [BridgePeer(state, command, f"node-{v}".encode()) for v in (1, 2, 3)]
+    try:
+        for peer in peers:
+            peer.handshake(60)
+        start = time.monotonic()
+        _, err = proc.communicate(timeout=60)  # nobody commands: the bridge must not wait for them
+        elapsed = time.monotonic() - start
+    finally:
+        for peer in peers:
+            peer.close()
+    assert proc.returncode == 0, err
+    summary = json.loads((out / "bridge.json").read_text())
+    assert summary["steps_completed"] == 500 and summary["mode"] == "paced"
+    assert summary["late_commands"] == 3 * 50  # every vehicle missed each of the 50 control steps
+    assert elapsed >= 0.45  # 500 steps of 1 ms against the wall clock
+
+
+def test_a_dead_vehicle_ends_a_sumo_run_with_no_process_left(tmp_path):
+    path = tmp_path / "platoon.toml"
+    path.write_text(SUMO_PLATOON.format(duration=100_000, every=10))
+    out = tmp_path / "run"
+    proc = subprocess.Popen([*HIL, "run", str(path), "--out", str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not ((out / "trajectory.csv").exists()
+                                               and (out / "trajectory.csv").stat().st_size > 5000):
+        time.sleep(0.2)
+    pids = subprocess.run(["pgrep", "-f", "--", "--id 3 --emulator"], capture_output=True, text=True).stdout.split()
+    mine = [int(p) for p in pids if str(out) in open(f"/proc/{p}/cmdline").read().replace("\0", " ")]
+    assert mine, "vehicle 3 process not found"
+    os.kill(mine[0], signal.SIGKILL)
+    out_text, err = proc.communicate(timeout=60)
+    assert proc.returncode != 0 and "vehicle 3" in out_text + err
+    assert json.loads((out / "bridge.json").read_text())["steps_completed"] > 0
+    assert not json.loads((out / "metrics.json").read_text())["complete"]
+    time.sleep(0.5)
+    assert subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True).stdout.split() == []
