@@ -55,6 +55,7 @@ class SumoWorld:
         self._speed = np.zeros(len(self.ids))
         self._sim = None
         self._getters = ()
+        self._set_speed = None  # libsumo's compiled setSpeed, when the wheel exposes it
         self._ids = np.array(self.ids, dtype=np.int32)
         self._lane_index: dict[str, tuple[int, int]] = {}
         self._label = None
@@ -101,6 +102,7 @@ class SumoWorld:
                 libsumo.start([sumo_binary("sumo"), *self._options()])
                 self._sim = libsumo
                 self._getters = _libsumo_getters()
+                self._set_speed = getattr(getattr(libsumo, "_libsumo", None), "vehicle_setSpeed", None)
             else:
                 import traci
 
@@ -161,10 +163,10 @@ class SumoWorld:
             accel[row] = profile.accel(t_mid_s)
         np.clip(accel, self._low, self._high, out=accel)
         speeds = np.maximum(self._speed + accel * STEP_S, 0.0)
-        vehicle = self._sim.vehicle
+        set_speed = self._set_speed or self._sim.vehicle.setSpeed
         try:
             for s, v in zip(self._sid, speeds.tolist()):
-                vehicle.setSpeed(s, v)
+                set_speed(s, v)
             self._sim.simulationStep()
         except Exception as exc:
             raise SumoError(f"SUMO at step {self.k + 1}: {_message(exc)}") from None
