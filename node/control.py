@@ -44,3 +44,38 @@ class GapKeeping:
             front_velocity_mps - velocity_mps)
         low, high = self.accel_limits_mps2
         return tuple(float(x) for x in np.clip(a, low, high))
+
+
+@dataclass(frozen=True)
+class Cacc:
+    """The paper's CACC law (eq. "control"), run by the leader for each follower n:
+
+        a_des,n = w1 (d_des - d_n) + w2 (v_n - v_{n-1}) + w3 (v_n - v_1) + w4 a_des,n-1 + w5 a_des,1
+
+    on the recovered statuses (d_n: gap of n to the vehicle ahead; v: speeds; 1 is the leader).
+    The weights are Rajamani's string-stable CACC as Plexe implements it (the controller of the
+    paper's reference [vuk18]): with C1 = 0.5, xi = 1, omega_n = 0.2 rad/s,
+        w1 = -omega_n^2 = -0.04, w2 = -(2 xi - C1 (xi + sqrt(xi^2 - 1))) omega_n = -0.3,
+        w3 = -C1 (xi + sqrt(xi^2 - 1)) omega_n = -0.1, w4 = 1 - C1 = 0.5, w5 = C1 = 0.5.
+    (Rajamani's spacing error is d_des - d_n, the paper's first term, so a gap too small brakes.)"""
+
+    desired_gap_m: float
+    accel_limits_mps2: tuple[float, float]
+    c1: float = 0.5
+    xi: float = 1.0
+    omega_n: float = 0.2
+
+    @property
+    def weights(self) -> tuple[float, float, float, float, float]:
+        root = self.xi + math.sqrt(self.xi**2 - 1)
+        return (-self.omega_n**2, -(2 * self.xi - self.c1 * root) * self.omega_n, -self.c1 * root * self.omega_n,
+                1 - self.c1, self.c1)
+
+    def accel(self, gap_m: float, speed_mps: float, front_speed_mps: float, leader_speed_mps: float,
+              front_accel_des_mps2: float, leader_accel_mps2: float) -> float:
+        """a_des,n (m/s^2), clipped to the vehicle's limits."""
+        w1, w2, w3, w4, w5 = self.weights
+        a = (w1 * (self.desired_gap_m - gap_m) + w2 * (speed_mps - front_speed_mps) + w3 * (speed_mps - leader_speed_mps)
+             + w4 * front_accel_des_mps2 + w5 * leader_accel_mps2)
+        low, high = self.accel_limits_mps2
+        return min(max(a, low), high)
