@@ -143,7 +143,7 @@ class SidelinkReceiver:
     def receive(self, samples: np.ndarray, n_ssf: int) -> SubframeReception:
         """Decode one subframe of samples (validated as the demodulator does); n_ssf = pool index mod 10."""
         x = check_subframe_samples(samples, self.numerology)  # raises ValueError on a malformed subframe
-        grid = self._demodulator._demodulate(x)
+        grid = self._demodulator._demodulate(x)  # (14, N_FFT): columns 0 .. 12 N_RB - 1 are the resource grid
         if self.correct_frequency_offset:
             cfo_hz, std_hz = cfo_and_std_checked(x, self.numerology)
             if abs(cfo_hz) > CFO_CORRECTION_MIN_HZ and std_hz < abs(cfo_hz) / 3:
@@ -191,8 +191,7 @@ class SidelinkReceiver:
         if allocation is None:
             return None  # the SCI announces an allocation or MCS this pool cannot carry
         n_subchannels, fmt, first = allocation
-        estimate = estimate_data_channel(grid, first, _pssch_dmrs(n_id_x, n_ssf, fmt.n_prb))
-        h, noise_var, rsrp = estimate
+        h, noise_var, rsrp = estimate_data_channel(grid, first, _pssch_dmrs(n_id_x, n_ssf, fmt.n_prb))
         if not _snr_db(rsrp, noise_var) > DETECTION_SNR_DB:
             return n_subchannels, None, 0.0
         symbols, noise_var = equalize_data(grid, first, h, noise_var)
