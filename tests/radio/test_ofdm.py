@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from radio.numerology import NUMEROLOGY_10MHZ, NUMEROLOGY_20MHZ, Numerology
-from radio.ofdm import ScFdmaDemodulator, ScFdmaModulator, all_finite, transform_deprecode, transform_precode
+from radio import ofdm
+from radio.ofdm import ScFdmaDemodulator, ScFdmaModulator, all_finite, transform_deprecode, transform_precode, unitary_fft
 
 NUMEROLOGIES = [NUMEROLOGY_20MHZ, NUMEROLOGY_10MHZ]
 
@@ -237,3 +238,18 @@ def test_all_finite(dtype):
             y = x.copy()
             y[i] = value
             assert not all_finite(y)
+
+
+@pytest.mark.parametrize("direct", [True, False], ids=["pocketfft", "scipy.fft"])
+def test_unitary_fft_with_and_without_the_direct_pocketfft_call(direct, monkeypatch):
+    if not direct:
+        monkeypatch.setattr(ofdm, "_C2C", None)
+    rng = np.random.default_rng(10)
+    a = (rng.standard_normal((5, 288)) + 1j * rng.standard_normal((5, 288))).astype(np.complex64)
+    expected = np.fft.fft(a.astype(np.complex128), axis=-1, norm="ortho")
+    np.testing.assert_allclose(unitary_fft(a), expected, atol=2e-5)
+    np.testing.assert_allclose(unitary_fft(unitary_fft(a), forward=False), a, atol=2e-5)
+    b = a.copy()
+    out = unitary_fft(b, in_place=True)
+    np.testing.assert_allclose(out, expected, atol=2e-5)
+    assert out.dtype == np.complex64 and (not direct or out is b)
