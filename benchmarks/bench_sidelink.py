@@ -49,7 +49,7 @@ def stages(pool, tx, samples) -> None:
     tx_chain, rx_chain = SidelinkTransmitter(pool=pool), SidelinkReceiver(pool=pool)
     num = rx_chain.numerology
     x = check_subframe_samples(samples, num)
-    grid = rx_chain._demodulator.demodulate(x)
+    grid = rx_chain._demodulator._demodulate(x)  # as the receiver holds it: (14, N_FFT)
     n_subchannels, fmt = pssch_format(pool, tx.sci)
     control_first = pool.pscch_first_prb(tx.subchannel) * SUBCARRIERS_PER_RB
     data_first = pool.pssch_first_prb(tx.subchannel, n_subchannels) * SUBCARRIERS_PER_RB
@@ -63,7 +63,7 @@ def stages(pool, tx, samples) -> None:
     tx_grid = tx_chain.grid([tx], 0)
     rows = [
         ("receive: validation of the samples", lambda: check_subframe_samples(samples, num)),
-        ("receive: SC-FDMA demodulation (13 FFTs of 2048), validation again", lambda: rx_chain._demodulator.demodulate(x)),
+        ("receive: SC-FDMA demodulation (13 FFTs of 2048)", lambda: rx_chain._demodulator._demodulate(x)),
         ("receive: CP CFO estimate", lambda: cfo_and_std_checked(x, num)),
         ("receive: S-RSSI", lambda: rx_chain._s_rssi(grid)),
         ("receive: PSCCH search, empty subchannel", lambda: rx_chain._decode_pscch(grid, empty)),
