@@ -131,6 +131,8 @@ class SidelinkReceiver:
         self.correct_frequency_offset = correct_frequency_offset
         self._demodulator = ScFdmaDemodulator(numerology)
         self._pscch_refs = np.stack([pscch_dmrs(n_cs) for n_cs in pscch.PSCCH_CYCLIC_SHIFTS])
+        # Read-only like the cached PSSCH DMRS: one compiled estimation kernel serves both channels.
+        self._pscch_refs.setflags(write=False)
         self._pscch_refs_conj = np.ascontiguousarray(self._pscch_refs.conj().astype(np.complex128))
         self._pscch_first = [pool.pscch_first_prb(m) * SUBCARRIERS_PER_RB for m in range(pool.n_subchannels)]
         self._allocations: dict = {}
