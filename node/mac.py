@@ -1,0 +1,360 @@
+"""C-V2X sidelink transmission mode 4 MAC: sensing-based semi-persistent scheduling (SPS).
+
+A pure functional core (no socket, clock or file): the node reports what it sensed in each subframe
+(`observe`) and asks, once per subframe before building TX_k, whether and where to transmit (`grant`).
+
+What it implements, and from where:
+- Candidate resources, exclusion and ranking: 36.213 §14.1.1.6 (full sensing, not partial sensing).
+  Candidates R_{x,y}: L_subCH contiguous subchannels in a subframe y of [n+T1, n+T2] (step 1), with
+  T1 <= 4 and 20 <= T2 <= 100 (no T2min configured); sensing window t_{n-10 P_step} .. t_{n-1},
+  P_step = 100 (FDD, Table 14.1.1-1) (step 2). Step 5: a subframe z we transmitted in excludes y if
+  y + j P'_TX = z + P_step k q for j < C_resel, k in the allowed reservation periods, q = 1..Q
+  (Q = 1/k if k < 1 and n - z <= P_step k, else 1). Step 6: an SCI received in m with reservation
+  P_RX and PSSCH-RSRP above Th excludes R_{x,y} if R_{x, y + j P'_TX} overlaps the same subchannels in
+  m + q P_RX (q = 1..Q, Q = 100/P_RX if P_RX < 100 ms and n - m <= P_RX, else 1). Step 7: fewer than
+  20 % of M_total left -> Th += 3 dB and redo. Steps 8-9: S_B = the ceil(0.2 M_total) candidates of
+  lowest E_{x,y}, the linear mean S-RSSI of subchannels x..x+L-1 over the monitored subframes
+  y - P_step j (P_TX >= 100 ms) or y - P'_TX j (P_TX < 100 ms). C_resel = 10 * counter (§14.1.1.4B),
+  1 for a one-shot. Reserved subframes y + j P'_TX, P'_TX = P_step P_TX / 100 (§14.1.1.4B).
+- Semi-persistence: 36.321 §5.14.1.1 (Rel-14). SL_RESOURCE_RESELECTION_COUNTER is drawn uniformly
+  from [5, 15] for P_TX >= 100 ms, [10, 30] for 50 ms, [25, 75] for 20 ms (the same as NR's
+  [5, 15] * ceil(100 / max(20, P_TX)), 38.321 §5.22.1.1), and decremented once per transmission of a
+  MAC PDU on the grant. At the transmission with counter 1 the MAC draws u ~ U[0, 1]: u <=
+  probResourceKeep keeps the resource (new counter), otherwise that transmission's SCI carries
+  reservation 0 and the grant is released, so the next packet triggers a new selection. The grant is
+  also released when it carried nothing for 1 s. The MAC picks uniformly from S_B.
+  (36.321 itself is not in the project's reference store: the ranges, the keep rule and the 1 s rule
+  are 36.321 v14 as recalled; the ranges agree with the 38.321 formula, which was read.)
+- One-shot: a packet that no reservation can carry within its latency budget (its next reserved
+  subframe is after arrival + T2) gets a single-MAC-PDU selection, reservation 0 in its SCI
+  (36.321 §5.14.1.1 "transmission(s) corresponding to a single MAC PDU"). A packet arriving with no
+  configured grant triggers a new semi-persistent selection instead (the trigger "no configured
+  sidelink grant"); its first reserved subframe lies in [n+T1, n+T2], so it always fits.
+
+Units: `observe` takes S-RSSI per subchannel in dBm and PSSCH-RSRP in dBm (the radio's |sample|^2 unit
+is 1 mW: `sensing_report` converts a receiver's SubframeReception). Subframes are integers, 1 ms each.
+
+Simplifications:
+- no HARQ blind retransmission (SF_gap = 0): every resource is one single-subframe R_{x,y};
+- every subframe is in the pool (t_k^SL = k: no SLSS subframes, bitmap all ones, FDD);
+- one RSRP threshold for every (prio_TX, prio_RX) pair instead of the 64-entry Th_{a,b} table;
+- step 5 applies to our own transmissions only: a subframe never reported (before the MAC started,
+  or skipped by the caller) is not treated as unmonitored, it just gives no SCI and no S-RSSI
+  sample; a candidate with no S-RSSI sample at all has E = 0;
+- if raising Th cannot free 20 % (half duplex alone excludes too much) S_B is what is left, and if
+  nothing is left every candidate; ties in E are broken at random;
+- a newer packet replaces one still waiting (status updates: only the newest is worth sending);
+- L_subCH is fixed by the configuration (no check that a packet fits it), no CBR/CR congestion
+  control, no sl-ReselectAfter, no re-evaluation or pre-emption (Rel-16);
+- T2 <= RRI for RRI < 100 ms: 36.213 only asks T2 to meet the latency requirement, and a packet made
+  every RRI must go before the next one;
+- 10 ms is not an LTE reservation period (Table 14.2.1-2 starts at 20 ms), so rri_ms rejects it.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Iterable
+
+import numpy as np
+
+from radio.sidelink.sci import RESERVATION_MS_TO_CODE
+
+P_STEP = 100  # Table 14.1.1-1, FDD
+RESERVATIONS_MS = tuple(sorted(ms for ms in RESERVATION_MS_TO_CODE if ms))  # Table 14.2.1-2: 20, 50, 100..1000
+UNUSED_RELEASE_MS = 1000  # 36.321 §5.14.1.1: no transmission on the grant during the last second
+
+
+def counter_range(rri_ms: int) -> tuple[int, int]:
+    """SL_RESOURCE_RESELECTION_COUNTER interval for a reservation interval (36.321 §5.14.1.1)."""
+    scale = math.ceil(P_STEP / max(20, rri_ms))  # 1 for >= 100 ms, 2 for 50 ms, 5 for 20 ms
+    return 5 * scale, 15 * scale
+
+
+@dataclass(frozen=True)
+class MacConfig:
+    """SPS parameters (36.213 §14.1.1.6, 36.321 §5.14.1.1); t1, t2 in subframes, powers in dBm."""
+
+    rri_ms: int = 100  # P_rsvp_TX, resource reservation interval
+    priority: int = 0  # SCI priority field, '000' = priority 1
+    t1: int = 1  # selection window start n+T1: 1 <= T1 <= 4 (>= 1: TX_k is built when grant(k) returns)
+    t2: int = 100  # selection window end n+T2 and latency budget: 20 <= T2 <= 100, T2 <= RRI if RRI < 100
+    rsrp_threshold_dbm: float = -110.0  # Th at the start of step 4
+    prob_keep: float = 0.0  # probResourceKeep, 0 .. 0.8
+    sensing: bool = True  # False: uniform random selection over all candidates (the baseline)
+    subchannels_per_tx: int = 1  # L_subCH
+    sensing_window_ms: int = 10 * P_STEP  # step 2: t_{n-10 P_step} .. t_{n-1}
+    allowed_reservations_ms: tuple[int, ...] = RESERVATIONS_MS  # restrictResourceReservationPeriod (step 5)
+
+    def __post_init__(self) -> None:
+        t2_max = min(100, self.rri_ms) if self.rri_ms in RESERVATIONS_MS else 100
+        checks = (
+            ("rri_ms", self.rri_ms in RESERVATIONS_MS, f"must be one of {RESERVATIONS_MS} (36.213 Table 14.2.1-2)"),
+            ("priority", 0 <= self.priority <= 7, "must be in 0..7"),
+            ("t1", 1 <= self.t1 <= 4, "must be in 1..4"),
+            ("t2", 20 <= self.t2 <= t2_max, f"must be in 20..{t2_max} (100, or the RRI if shorter)"),
+            ("rsrp_threshold_dbm", math.isfinite(self.rsrp_threshold_dbm), "must be finite"),
+            ("prob_keep", 0.0 <= self.prob_keep <= 0.8, "must be in 0..0.8 (probResourceKeep)"),
+            ("sensing", isinstance(self.sensing, bool), "must be a bool"),
+            ("subchannels_per_tx", self.subchannels_per_tx >= 1, "must be at least 1"),
+            ("sensing_window_ms", self.sensing_window_ms >= P_STEP, f"must be at least {P_STEP}"),
+            ("allowed_reservations_ms", len(self.allowed_reservations_ms) > 0
+             and all(p in RESERVATIONS_MS for p in self.allowed_reservations_ms),
+             f"must be a non-empty subset of {RESERVATIONS_MS}"),
+        )
+        for name, ok, message in checks:
+            if not ok:
+                raise ValueError(f"MacConfig.{name} {message}, got {getattr(self, name)!r}")
+
+
+@dataclass(frozen=True)
+class Grant:
+    """Transmit in `subframe` on subchannels subchannel .. subchannel + n_subchannels - 1."""
+
+    subframe: int
+    subchannel: int
+    n_subchannels: int
+    reservation_ms: int  # the SCI's resource reservation: the RRI, or 0 (one-shot, or last use)
+    priority: int
+    one_shot: bool
+
+
+@dataclass(frozen=True)
+class Reservation:
+    """The configured sidelink grant: its next reserved subframe and the reselection counter."""
+
+    subframe: int
+    subchannel: int
+    n_subchannels: int
+    counter: int
+
+
+@dataclass(frozen=True)
+class CandidateReport:
+    """36.213 §14.1.1.6 at subframe n: S_A after exclusion, S_B reported, rows (subframe, subchannel)."""
+
+    s_a: np.ndarray
+    s_b: np.ndarray
+    threshold_dbm: float  # Th after the 3 dB steps
+    m_total: int
+
+
+@dataclass
+class MacStats:
+    """Event counts of one MAC, for results and tests."""
+
+    selections: int = 0  # semi-persistent selections
+    one_shots: int = 0
+    keeps: int = 0  # counter expiries that kept the resource
+    reselections: int = 0  # counter expiries that released it
+    released_unused: int = 0
+    dropped: int = 0  # packets that missed their deadline (only if grant() skipped subframes)
+
+
+def sensing_report(reception) -> tuple[np.ndarray, list[tuple[int, int, int, int, float]]]:
+    """(S-RSSI per subchannel in dBm, SCIs) of a radio.sidelink.receiver.SubframeReception, whose powers
+    are linear in |sample|^2 = mW; for `SpsMac.observe(k, *sensing_report(reception))`."""
+    s_rssi_dbm = 10 * np.log10(np.maximum(np.asarray(reception.s_rssi, dtype=float), 1e-30))
+    scis = [(d.subchannel, d.n_subchannels, d.sci.reservation_ms, d.sci.priority,
+             10 * math.log10(d.pssch_rsrp) if d.pssch_rsrp > 0 else -math.inf) for d in reception.decoded]
+    return s_rssi_dbm, scis
+
+
+class SpsMac:
+    """Sensing-based SPS of one vehicle (36.213 §14.1.1.6, 36.321 §5.14.1.1); randomness from one seed."""
+
+    def __init__(self, config: MacConfig, n_subchannels: int, rng_seed: int):
+        if n_subchannels < config.subchannels_per_tx:
+            raise ValueError(f"n_subchannels {n_subchannels} is below MacConfig.subchannels_per_tx "
+                             f"{config.subchannels_per_tx}")
+        self.config = config
+        self.n_subchannels = n_subchannels
+        self.stats = MacStats()
+        self._rng = np.random.default_rng(rng_seed)
+        w = config.sensing_window_ms
+        # Ring buffers over the sensing window, row k % w; a row is valid only if its *_k entry is k.
+        self._sensed_k = np.full(w, -1, dtype=np.int64)
+        self._tx_k = np.full(w, -1, dtype=np.int64)
+        self._rssi_mw = np.zeros((w, n_subchannels))
+        self._sci_len = np.zeros((w, n_subchannels), dtype=np.int64)  # 0: no SCI starts in this subchannel
+        self._sci_rsv = np.zeros((w, n_subchannels), dtype=np.int64)
+        self._sci_rsrp = np.full((w, n_subchannels), -np.inf)
+        self._step = config.rri_ms  # P'_rsvp_TX (P_step = 100)
+        self._next: int | None = None  # next reserved subframe of the configured grant
+        self._subchannel = 0
+        self._counter = 0
+        self._last_used = 0
+        self._pending: int | None = None  # arrival subframe of the packet waiting for a resource
+        self._one_shot: tuple[int, int] | None = None
+
+    # -- sensing input ---------------------------------------------------------------------------
+
+    def observe(self, k: int, s_rssi_dbm, scis: Iterable[tuple[int, int, int, int, float]] = ()) -> None:
+        """Record subframe k's S-RSSI per subchannel (dBm) and decoded SCIs (subchannel, n_subchannels,
+        reservation_ms, priority, pssch_rsrp_dbm). Ignored for a subframe we transmitted in (half duplex)."""
+        row = k % self.config.sensing_window_ms
+        if self._tx_k[row] == k:
+            return
+        s = np.asarray(s_rssi_dbm, dtype=float)
+        if s.shape != (self.n_subchannels,):
+            raise ValueError(f"s_rssi_dbm must have {self.n_subchannels} entries, got shape {s.shape}")
+        self._sensed_k[row] = k
+        self._rssi_mw[row] = 10.0 ** (s / 10.0)
+        self._sci_len[row] = 0
+        for subchannel, length, reservation_ms, _priority, rsrp_dbm in scis:  # one Th for every priority
+            if not (0 <= subchannel and length >= 1 and subchannel + length <= self.n_subchannels):
+                raise ValueError(f"SCI allocation {subchannel}+{length} is outside {self.n_subchannels} subchannels")
+            self._sci_len[row, subchannel] = length
+            self._sci_rsv[row, subchannel] = reservation_ms
+            self._sci_rsrp[row, subchannel] = rsrp_dbm
+
+    def monitored(self, k: int) -> bool:
+        """Whether subframe k's sensing is held (observed, not ours, still within the window)."""
+        return bool(self._sensed_k[k % self.config.sensing_window_ms] == k)
+
+    @property
+    def reservation(self) -> Reservation | None:
+        if self._next is None:
+            return None
+        return Reservation(self._next, self._subchannel, self.config.subchannels_per_tx, self._counter)
+
+    # -- per-subframe grant ----------------------------------------------------------------------
+
+    def grant(self, k: int, packet_bytes: int | None = None) -> Grant | None:
+        """Whether and where to transmit in subframe k; packet_bytes: the size of a packet that arrived
+        in k (None: none). Call once per subframe, before building TX_k."""
+        cfg = self.config
+        if self._next is not None and self._next < k:  # reserved subframes grant() was not called for
+            self._next += -(-(k - self._next) // self._step) * self._step
+        if self._pending is not None and k > self._pending + cfg.t2:
+            self._pending, self._one_shot = None, None
+            self.stats.dropped += 1
+        if packet_bytes is not None:
+            self._pending = k
+            if self._one_shot is None:
+                if self._next is None:
+                    self._select_semi_persistent(k)
+                elif self._next > k + cfg.t2:
+                    report = self.candidate_resources(k, reservation_ms=0, c_resel=1)
+                    y, x = report.s_b[self._rng.integers(len(report.s_b))]
+                    self._one_shot = (int(y), int(x))
+                    self.stats.one_shots += 1
+        out = None
+        if self._one_shot is not None and self._one_shot[0] == k:
+            out = Grant(k, self._one_shot[1], cfg.subchannels_per_tx, 0, cfg.priority, True)
+            self._one_shot, self._pending = None, None
+        if self._next == k:
+            if out is None and self._pending is not None:
+                out = self._use_reservation(k)
+            elif k - self._last_used >= UNUSED_RELEASE_MS:
+                self._next = None
+                self.stats.released_unused += 1
+            if self._next is not None:
+                self._next += self._step
+        if out is not None:
+            row = k % cfg.sensing_window_ms
+            self._tx_k[row], self._sensed_k[row] = k, -1
+        return out
+
+    def _use_reservation(self, k: int) -> Grant:
+        """Transmit on the configured grant; counter and keep/reselect per 36.321 §5.14.1.1."""
+        cfg = self.config
+        reservation_ms = cfg.rri_ms
+        self._counter -= 1
+        if self._counter == 0:
+            if self._rng.random() <= cfg.prob_keep:
+                self._counter = self._draw_counter()
+                self.stats.keeps += 1
+            else:
+                reservation_ms = 0  # the last transmission announces no further reservation
+                self.stats.reselections += 1
+        out = Grant(k, self._subchannel, cfg.subchannels_per_tx, reservation_ms, cfg.priority, False)
+        if reservation_ms == 0:
+            self._next = None
+        self._pending = None
+        self._last_used = k
+        return out
+
+    def _draw_counter(self) -> int:
+        lo, hi = counter_range(self.config.rri_ms)
+        return int(self._rng.integers(lo, hi + 1))
+
+    def _select_semi_persistent(self, n: int) -> None:
+        self._counter = self._draw_counter()
+        report = self.candidate_resources(n, reservation_ms=self.config.rri_ms, c_resel=10 * self._counter)
+        y, x = report.s_b[self._rng.integers(len(report.s_b))]
+        self._next, self._subchannel, self._last_used = int(y), int(x), n
+        self.stats.selections += 1
+
+    # -- 36.213 §14.1.1.6 ------------------------------------------------------------------------
+
+    def candidate_resources(self, n: int, reservation_ms: int | None = None, c_resel: int = 1) -> CandidateReport:
+        """S_A and S_B for a selection requested in subframe n (36.213 §14.1.1.6 steps 1-9) with
+        P_rsvp_TX = reservation_ms (default the configured RRI; 0 = one-shot) and C_resel."""
+        cfg = self.config
+        p_tx = cfg.rri_ms if reservation_ms is None else reservation_ms
+        step = p_tx if p_tx else P_STEP  # P'_rsvp_TX; a one-shot has C_resel = 1, so only j = 0 counts
+        n_x = self.n_subchannels - cfg.subchannels_per_tx + 1
+        ys = np.arange(n + cfg.t1, n + cfg.t2 + 1)
+        xs = np.arange(n_x)
+        resources = np.stack([np.repeat(ys, n_x), np.tile(xs, len(ys))], axis=1)
+        m_total = len(resources)
+        if not cfg.sensing:
+            return CandidateReport(resources, resources, cfg.rsrp_threshold_dbm, m_total)
+
+        def time_hits(targets: np.ndarray) -> np.ndarray:
+            """[target, y]: y + j P'_TX == target for some 0 <= j < C_resel."""
+            d = targets[:, None] - ys[None, :]
+            return (d >= 0) & (d < step * c_resel) & (d % step == 0)
+
+        w = cfg.sensing_window_ms
+        past = np.arange(n - w, n)
+        rows = past % w
+        # Step 5: our own transmissions, projected with every allowed period.
+        own = past[self._tx_k[rows] == past]
+        half_duplex = np.zeros(m_total, dtype=bool)
+        if own.size:
+            targets = [own + p for p in cfg.allowed_reservations_ms]
+            for p in cfg.allowed_reservations_ms:
+                recent = own[n - own <= p] if p < P_STEP else own[:0]
+                targets += [recent + p * q for q in range(2, P_STEP // p + 1)]
+            half_duplex = np.repeat(time_hits(np.concatenate(targets)).any(axis=0), n_x)
+        # Step 6: SCIs received in the window, projected by their reservation.
+        r_idx, x_idx = np.nonzero((self._sci_len[rows] > 0) & (self._sensed_k[rows] == past)[:, None])
+        rsv = self._sci_rsv[rows[r_idx], x_idx]
+        m = past[r_idx]
+        keep = (rsv > 0) & (m + np.maximum(rsv, P_STEP) >= ys[0])  # the others reserve nothing after n+T1
+        r_idx, x_idx, rsv, m = r_idx[keep], x_idx[keep], rsv[keep], m[keep]
+        q_max = np.where((rsv < P_STEP) & (n - m <= rsv), P_STEP // np.maximum(rsv, 1), 1)
+        sci = np.repeat(np.arange(len(m)), q_max)
+        q = np.arange(len(sci)) - np.repeat(np.cumsum(q_max) - q_max, q_max) + 1
+        first, length = x_idx[sci], self._sci_len[rows[r_idx], x_idx][sci]
+        freq = (xs[None, :] < (first + length)[:, None]) & (first[:, None] < xs[None, :] + cfg.subchannels_per_tx)
+        hits = (time_hits(m[sci] + q * rsv[sci])[:, :, None] & freq[:, None, :]).reshape(len(sci), m_total)
+        rsrp = self._sci_rsrp[rows[r_idx], x_idx][sci]
+        # Step 7: raise Th by 3 dB until 20 % remain (or no SCI is above it any more).
+        need = -(-m_total // 5)
+        threshold = cfg.rsrp_threshold_dbm
+        while True:
+            above = rsrp > threshold
+            s_a = ~(half_duplex | hits[above].any(axis=0))
+            if s_a.sum() >= need or not above.any():
+                break
+            threshold += 3.0
+        if not s_a.any():
+            s_a = np.ones(m_total, dtype=bool)
+        # Step 8: E_{x,y}, linear mean S-RSSI over the monitored periodic instants before y.
+        period = P_STEP if p_tx >= P_STEP or p_tx == 0 else p_tx
+        instants = ys[:, None] - period * np.arange(1, w // period + 2)[None, :]
+        r = instants % w
+        sensed = (instants >= n - w) & (instants < n) & (self._sensed_k[r] == instants)
+        per_sub = np.where(sensed[:, :, None], self._rssi_mw[r], 0.0).sum(axis=1)
+        cum = np.concatenate([np.zeros((len(ys), 1)), np.cumsum(per_sub, axis=1)], axis=1)
+        band = cum[:, cfg.subchannels_per_tx:] - cum[:, :n_x]
+        count = sensed.sum(axis=1)[:, None] * cfg.subchannels_per_tx
+        metric = np.where(count > 0, band / np.maximum(count, 1), 0.0).reshape(m_total)
+        # Step 9: the ceil(0.2 M_total) lowest, ties at random.
+        candidates = np.flatnonzero(s_a)
+        candidates = candidates[self._rng.permutation(len(candidates))]
+        chosen = candidates[np.argsort(metric[candidates], kind="stable")[:need]]
+        return CandidateReport(resources[s_a], resources[np.sort(chosen)], threshold, m_total)
