@@ -177,6 +177,7 @@ EXIT_TERMINATED = 143
 
 SKIP_BELOW_NOISE_DB = 30.0
 STARTUP_TIMEOUT_S = 60.0
+CLOSE_LINGER_MS = 5000
 OCCUPANCY_FLUSH_ROWS = 100
 # A TX claiming a power outside this range is rejected: it would overflow float32 or mean a unit mix-up.
 MIN_TX_POWER_DBM = -100.0
@@ -514,7 +515,10 @@ class _EmulatorProcess:
             self.bridge.close()
             self.bridge = None
         if self.socket is not None:
-            self.socket.close(0)
+            # The last subframe's RX (8 MB for 32 vehicles) may still be queued: closing with linger 0
+            # dropped it, and a vehicle then waited out its timeout for RX_{n-1}. Vanished peers'
+            # messages are dropped at once whatever the linger, so this waits only for live ones.
+            self.socket.close(linger=CLOSE_LINGER_MS)
             self.socket = None
         if self.context is not None:
             self.context.term()

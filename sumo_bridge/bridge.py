@@ -272,7 +272,7 @@ class _BridgeProcess:
             self.world.close()
         if self._trajectory_file is not None:
             self._trajectory_file.close()
-        self.pub.close(0)
+        self.pub.close(linger=5000)  # the last state and `end` must reach the peers before we go
         self.router.close(0)
         self.context.term()
         if not self.loop_s and hasattr(self, "t0"):
