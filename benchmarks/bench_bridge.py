@@ -116,7 +116,8 @@ def bare_libsumo_steps_per_s(n: int, steps: int, work: Path) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=3000)
+    parser.add_argument("--steps", type=int, default=4000)
+    parser.add_argument("--repeats", type=int, default=3, help="libsumo runs per case (the range is printed)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
@@ -125,10 +126,12 @@ def main() -> None:
         for n in (3, 8, 32):
             bare = bare_libsumo_steps_per_s(n, args.steps, work)
             for period in (10, 1):
-                lib = bridge_steps_per_s(n, args.steps, "libsumo", work, period)
+                runs = [bridge_steps_per_s(n, args.steps, "libsumo", work, period) for _ in range(args.repeats)]
+                lib = max(runs)
                 traci = bridge_steps_per_s(n, max(500, args.steps // 5), "traci", work, period)
-                print(f"{n:8d} {'every ' + str(period) + ' ms':>12} {bare:11.0f}/s {lib:13.0f}/s {traci:11.0f}/s "
-                      f"{lib / traci:13.1f}x {lib / bare:11.2f}", flush=True)
+                print(f"{n:8d} {'every ' + str(period) + ' ms':>12} {bare:11.0f}/s "
+                      f"{f'{min(runs):.0f}-{lib:.0f}/s':>15} {traci:11.0f}/s {lib / traci:13.1f}x {lib / bare:11.2f}",
+                      flush=True)
 
 
 if __name__ == "__main__":

@@ -225,10 +225,11 @@ class _BridgeProcess:
             self.collisions.append({"k": state.k, "vehicles": [a, b]})
             self.log(f"collision at step {state.k}: vehicles {a} and {b}")
         if state.k % self.settings.trajectory_every_ms == 0:
-            for i, v in enumerate(state.ids.tolist()):
-                x, y, z = state.position_m[i].tolist()
-                self._trajectory.writerow((state.k, v, x, y, z, state.speed_mps[i], state.accel_mps2[i],
-                                           state.heading_rad[i], state.lane[i], state.gap_m[i], state.front[i]))
+            # Columns as Python numbers first: the csv module formats numpy scalars ~5x slower.
+            x, y, z = state.position_m.T.tolist()
+            self._trajectory.writerows(zip(
+                [state.k] * len(x), state.ids.tolist(), x, y, z, state.speed_mps.tolist(), state.accel_mps2.tolist(),
+                state.heading_rad.tolist(), state.lane.tolist(), state.gap_m.tolist(), state.front.tolist()))
         if state.k % 100 == 0:
             self._trajectory_file.flush()
 

@@ -44,6 +44,9 @@ class SpeedTable:
         return np.array([np.interp(t_s, self.times_s, self.values[:, a]) for a in range(self.values.shape[1])])
 
 
+_PAPER_HIGHWAY = SpeedTable(np.array([0.0, 5.0, 15.0, 20.0, 35.0]), np.array([10.0, 22.2, 22.2, 9.7, 22.2]))
+
+
 def _pulse(t_ms: float, start_ms: float, stop_ms: float, peak_mps2: float) -> float:
     if not start_ms <= t_ms <= stop_ms:
         return 0.0
@@ -65,16 +68,12 @@ class LeaderProfile:
         if self.name == "constant":
             return 0.0
         if self.name == "paper_highway":
-            return self._paper_highway.accel(t_s)
+            return _PAPER_HIGHWAY.accel(t_s)
         if self.name == "sdr2_pulse":
             return _pulse(t_ms, 478.0, 2478.0, 4.0)
         if self.name == "hil3_pulse":
             return _pulse(t_ms, 2400.0, 4000.0, 4.0)
         raise ValueError(f"unknown leader profile {self.name!r} (presets: {', '.join(PRESETS)})")
-
-    @property
-    def _paper_highway(self) -> SpeedTable:
-        return SpeedTable(np.array([0.0, 5.0, 15.0, 20.0, 35.0]), np.array([10.0, 22.2, 22.2, 9.7, 22.2]))
 
 
 def make_profile(name: str, table=()) -> LeaderProfile:

@@ -17,6 +17,7 @@ highway is one edge per direction.
 from __future__ import annotations
 
 import math
+from itertools import chain
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -177,8 +178,8 @@ class SumoWorld:
         """Columns [positions, speeds, angles, lane ids, lane positions], vehicles in scenario order."""
         vehicle = self._sim.vehicle
         try:
-            if self._sim is _libsumo():
-                return [[g(s) for s in self._sid] for g in self._getters]
+            if self._getters:  # libsumo
+                return [list(map(g, self._sid)) for g in self._getters]
             results = vehicle.getAllSubscriptionResults()
             return [[results[s][var] for s in self._sid] for var in _READ]
         except (KeyError, Exception) as exc:
@@ -191,15 +192,14 @@ class SumoWorld:
     def _read(self) -> WorldState:
         position, speed, angle, lane_ids, lane_pos = self._fetch()
         n = len(speed)
-        position = np.array(position, dtype=float)
+        position = np.fromiter(chain.from_iterable(position), float, 3 * n).reshape(n, 3)
         speed = np.array(speed, dtype=float)
         heading = np.radians(90.0 - np.array(angle, dtype=float))  # SUMO: 0 = north, clockwise
         lanes = self._lane_index
         for lane_id in lane_ids:
             if lane_id not in lanes:
                 lanes[lane_id] = (len(lanes), int(lane_id.rpartition("_")[2]))  # (key, index within its edge)
-        keys = np.array([lanes[i][0] for i in lane_ids])
-        lane = np.array([lanes[i][1] for i in lane_ids], dtype=np.int32)
+        keys, lane = np.array([lanes[i] for i in lane_ids], dtype=np.int32).T
         lane_pos = np.array(lane_pos, dtype=float)
         # Sort by (lane, position along it); each vehicle's front is the next one in its lane.
         order = np.lexsort((lane_pos, keys))
@@ -216,9 +216,11 @@ class SumoWorld:
         # SUMO's own getAcceleration is this same difference of its speeds over the step (one read less)
         accel = (speed - self._speed) / STEP_S if self.k else np.zeros(n)
         self._speed = speed
+        velocity = np.zeros((n, 3))
+        velocity[:, 0] = speed * np.cos(heading)
+        velocity[:, 1] = speed * np.sin(heading)
         state = WorldState(
-            k=self.k, ids=self._ids, position_m=position,
-            velocity_mps=np.stack([speed * np.cos(heading), speed * np.sin(heading), np.zeros(n)], axis=1),
+            k=self.k, ids=self._ids, position_m=position, velocity_mps=velocity,
             speed_mps=speed, accel_mps2=accel,
             heading_rad=heading, lane=lane, gap_m=gap, front=front, collisions=collisions,
         )
