@@ -109,8 +109,8 @@ def run_node(config: NodeConfig, front, out_dir: Path, bridge=None) -> int:
         log.writeheader()
         completed = 0
 
-        def send(k: int) -> None:
-            samples, packet = radio.transmit(k)
+        def send(k: int, built=None) -> None:
+            samples, packet = built if built is not None else radio.transmit(k)
             front.transmit(k, samples, power)
             if packet is not None:
                 log.writerow(dict(subframe=k, event="tx", peer="", seq=packet.seq, subchannel=packet.subchannel,
@@ -126,14 +126,18 @@ def run_node(config: NodeConfig, front, out_dir: Path, bridge=None) -> int:
             if bridge is not None and last > 0:
                 bridge.command(0, node_id, controller_command(config, state))
             for k in range(config.duration_ms):
-                received = front.receive(k, timeout_s)
-                # TX_{k+1} goes out before RX_k is decoded, so the emulator computes subframe k+1 while
-                # this vehicle decodes k: what the vehicle sends never depends on the subframe just
-                # received (a one-subframe processing time, within the MAC's T1 >= 1 ms).
+                # What the vehicle sends never depends on the subframe just received (a one-subframe
+                # processing time, within the MAC's T1 >= 1 ms), so TX_{k+1} is built while the
+                # emulator computes RX_k and goes out the moment RX_k arrives, before RX_k is decoded:
+                # the emulator then computes subframe k+1 while this vehicle decodes k.
+                built = None
                 if k < last:
                     if bridge is not None:
                         state = bridge.state(k + 1, STARTUP_TIMEOUT_S if k == 0 else timeout_s)
-                    send(k + 1)
+                    built = radio.transmit(k + 1)
+                received = front.receive(k, timeout_s)
+                if built is not None:
+                    send(k + 1, built)
                 if received.samples is not None:
                     log.writerows(radio.receive(k, received.samples))
                 if bridge is not None and k + 1 < last and (k + 1) % period == 0:
