@@ -194,7 +194,19 @@ def run_testbed(args) -> int:
     if m.get("attempts"):
         print(f"PRR {m['prr']:.3f} over {m['attempts']} receptions; losses {m['losses']}; "
               f"busy subframes {m['occupancy']['busy_subframe_fraction']:.3f}")
+    if m.get("status"):
+        print(status_table(m["status"]))
     return outcome.exit_code
+
+
+def status_table(status: dict) -> str:
+    """The platoon application's figures per follower, one line each."""
+    lines = [f"{status['mode']}: follower  status pkt/s  all pkt/s  error mean / p95 / max  aligned  gap shortfall m"]
+    for f, s in status["followers"].items():
+        lines.append(f"{'':>{len(status['mode']) + 2}}{f:>8} {s['status_packets_per_s']:13.1f} {s['all_packets_per_s']:10.1f}"
+                     f"   {s['error_mean']:6.3f} / {s['error_p95']:5.3f} / {s['error_max']:5.3f} {s['aligned_fraction']:8.3f}"
+                     f" {s['max_gap_shortfall_m']:15.3f}")
+    return "\n".join(lines)
 
 
 def _process_parser(sub) -> None:

@@ -73,7 +73,7 @@ def _stop_all(processes: dict[str, subprocess.Popen], already_signalled: bool = 
 def launch(scenario_path: Path, overrides: list[str], scenario: Scenario, run_dir: Path, progress=None) -> RunOutcome:
     """Run the testbed; `progress(subframes_done)` is called as the emulator reports."""
     from hil.plots import plot_prr_by_distance, plot_trajectory
-    from hil.results import compute_metrics
+    from hil.results import compute_metrics, compute_status_metrics
 
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "scenario.json").write_text(json.dumps(scenario.to_dict(), indent=2))
@@ -133,6 +133,9 @@ def launch(scenario_path: Path, overrides: list[str], scenario: Scenario, run_di
     metrics = compute_metrics(scenario, run_dir, completed)
     metrics["complete"] = code == 0
     metrics["subframes_done"] = completed
+    status = compute_status_metrics(scenario, run_dir)
+    if status is not None:
+        metrics["status"] = status
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
     if metrics["attempts"]:
         plot_prr_by_distance(metrics, run_dir / "prr_by_distance.png", scenario.name)

@@ -113,3 +113,59 @@ def compute_metrics(scenario, run_dir: Path, subframes_done: int | None = None) 
             "subchannel_utilisation": len(transmissions) / (duration * n_sub) if duration else math.nan,
         },
     }
+
+
+def _column(rows: list[dict], name: str) -> np.ndarray:
+    return np.array([float(r[name]) if r[name] != "" else math.nan for r in rows])
+
+
+def compute_status_metrics(scenario, run_dir: Path) -> dict | None:
+    """The platoon application's figures (paper §3-4), per follower: OTA status packets per second,
+    the leader's status recovery error |d_hat - d| + |v_hat - v| (mean, 95th percentile, max; the l1
+    norm of the threshold test), the share of ms at which leader and follower hold the same estimate,
+    and the largest shortfall from the desired gap (the minimum safe distance of §4)."""
+    if scenario.app.mode == "none":
+        return None
+    import json
+
+    platoon = scenario.app_platoon()
+    leader = platoon[0]
+    leader_path = run_dir / f"status-{leader}.csv"
+    if not leader_path.exists():
+        return None
+    by_vehicle = defaultdict(list)
+    for row in _read_log(leader_path):
+        by_vehicle[int(row["vehicle"])].append(row)
+    gaps = defaultdict(list)
+    if (run_dir / "trajectory.csv").exists():
+        for row in _read_log(run_dir / "trajectory.csv"):
+            gaps[int(row["vehicle"])].append(float(row["gap_m"]))
+    out = {"mode": scenario.app.mode, "leader": leader, "followers": {}}
+    for follower in platoon[1:]:
+        path = run_dir / f"status-{follower}.csv"
+        if not path.exists():
+            continue
+        mine = _read_log(path)
+        theirs = {int(r["k"]): r for r in by_vehicle[follower]}
+        rows = [(r, theirs[int(r["k"])]) for r in mine if int(r["k"]) in theirs and theirs[int(r["k"])]["d_hat_m"] != ""]
+        true = [r for r, _ in rows]
+        seen = [t for _, t in rows]
+        d, v = _column(true, "d_m"), _column(true, "v_mps")
+        d_hat, v_hat = _column(seen, "d_hat_m"), _column(seen, "v_hat_mps")
+        error = np.abs(d_hat - d) + np.abs(v_hat - v)
+        aligned = np.sum((_column(true, "d_hat_m") == d_hat) & (_column(true, "v_hat_mps") == v_hat))
+        app = run_dir / f"app-{follower}.json"
+        sent = json.loads(app.read_text())["sent"] if app.exists() else {}
+        seconds = len(mine) / 1000
+        shortfall = scenario.control.desired_gap_m - min(gaps[follower]) if gaps[follower] else math.nan
+        out["followers"][str(follower)] = {
+            "status_packets_per_s": sent.get("status", 0) / seconds if seconds else math.nan,
+            "all_packets_per_s": sum(sent.values()) / seconds if seconds else math.nan,
+            "sent": sent,
+            "error_mean": float(error.mean()) if error.size else math.nan,
+            "error_p95": float(np.percentile(error, 95)) if error.size else math.nan,
+            "error_max": float(error.max()) if error.size else math.nan,
+            "aligned_fraction": float(aligned / len(rows)) if rows else math.nan,
+            "max_gap_shortfall_m": float(shortfall),
+        }
+    return out

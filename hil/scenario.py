@@ -13,6 +13,8 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from node.mac import MacConfig
+from node.predictive import PredictiveConfig
 from node.traffic import TrafficConfig
 
 
@@ -174,6 +176,22 @@ class ControlConfig:
 
 
 @dataclass(frozen=True)
+class AppSection:
+    """The platoon application (node/app.py): off, the paper's parallel communications, or the
+    status-unaware baseline; the leader is the destination, every other vehicle of its platoon a source."""
+
+    mode: str = "none"  # none, predictive, baseline
+    leader: int = -1  # -1: the first vehicle of the first platoon
+    baseline_interval_ms: int = 10
+    control_every_ms: int = 10  # the leader's CACC period (paper: 10 ms)
+
+    def _validate(self, at: str) -> None:
+        _require(self.mode in ("none", "predictive", "baseline"), f"{at}.mode", "must be 'none', 'predictive' or 'baseline'")
+        _require(1 <= self.baseline_interval_ms <= 1000, f"{at}.baseline_interval_ms", "must be in 1..1000")
+        _require(1 <= self.control_every_ms <= 1000, f"{at}.control_every_ms", "must be in 1..1000")
+
+
+@dataclass(frozen=True)
 class VehicleConfig:
     """One vehicle: where it is, how it moves (until a SUMO bridge drives it), its radio impairments."""
 
@@ -213,6 +231,9 @@ class Scenario:
     world: WorldConfig = field(default_factory=WorldConfig)
     platoons: tuple[PlatoonConfig, ...] = ()
     control: ControlConfig = field(default_factory=ControlConfig)
+    app: AppSection = field(default_factory=AppSection)
+    predictive: PredictiveConfig = field(default_factory=PredictiveConfig)
+    mac: MacConfig = field(default_factory=MacConfig)
 
     def _validate(self, at: str) -> None:
         _require(len(self.vehicles) >= 2, "vehicles", "needs at least two vehicles")
@@ -231,6 +252,15 @@ class Scenario:
         _require(len(placed) == len(set(placed)), "platoons", "a vehicle is in two platoons")
         missing = sorted(set(ids) - set(placed))
         _require(not missing, "platoons", f"vehicle(s) {missing} are in no platoon: a world places every vehicle")
+        if self.app.mode != "none":
+            _require(world.kind == "sumo", "app.mode", "the platoon application needs world.kind = 'sumo'")
+            platoon = self.app_platoon()
+            _require(platoon is not None, "app.leader", f"vehicle {self.app.leader} leads no platoon")
+            _require(self.platoons[[p.vehicles for p in self.platoons].index(platoon)].leader_profile != "commanded",
+                     "app.leader", "the leader drives its platoon's leader_profile, not 'commanded'")
+            for i, v in enumerate(self.vehicles):
+                _require(v.id not in platoon or v.controller == "none", f"vehicles[{i}].controller",
+                         "a platoon vehicle of the application takes the leader's commands: must be 'none'")
         if world.kind == "sumo":
             for i, p in enumerate(self.platoons):
                 at_p = f"platoons[{i}]"
@@ -244,6 +274,11 @@ class Scenario:
                          f"beyond the {world.length_m:g} m road")
                 _require(tail >= 0, f"{at_p}.leader_start_m",
                          f"too small: the platoon's last vehicle would start {-tail:.1f} m before the road begins")
+
+    def app_platoon(self) -> tuple[int, ...] | None:
+        """The application's platoon (leader first), or None if its leader leads none."""
+        leader = self.app.leader if self.app.leader >= 0 else (self.platoons[0].vehicles[0] if self.platoons else -1)
+        return next((p.vehicles for p in self.platoons if p.vehicles[0] == leader), None)
 
     def world_spec(self):
         """The sumo_bridge WorldSpec of this scenario (vehicles in scenario order)."""
@@ -303,7 +338,20 @@ class Scenario:
             controller=self._controller(vehicle),
             control_period_ms=self.world.control_period_ms,
             world_kind=self.world.kind,
+            app=self._app_config(vehicle),
+            mac=self.mac,
         )
+
+    def _app_config(self, vehicle: VehicleConfig):
+        platoon = self.app_platoon() if self.app.mode != "none" else None
+        if platoon is None or vehicle.id not in platoon:
+            return None
+        from node.app import AppConfig
+        from node.control import Cacc
+
+        return AppConfig(mode=self.app.mode, leader=platoon[0], platoon=platoon, predictive=self.predictive,
+                         baseline_interval_ms=self.app.baseline_interval_ms, control_every_ms=self.app.control_every_ms,
+                         cacc=Cacc(self.control.desired_gap_m, self.world.accel_limits_mps2))
 
     def _controller(self, vehicle: VehicleConfig):
         if vehicle.controller == "none":

@@ -3,7 +3,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from node.app import AppConfig
 from node.control import GapKeeping
+from node.mac import MacConfig
 from node.traffic import TrafficConfig
 from radio.sidelink.pool import SubchannelConfig
 
@@ -24,3 +26,5 @@ class NodeConfig:
     controller: GapKeeping | None = None  # None: this vehicle commands nothing (or there is no bridge)
     world_kind: str = "none"  # what moves the vehicle: none, sumo (lane-bound), kinematics (free 3-D)
     control_period_ms: int = 10  # the bridge takes a command on steps k % period == 0
+    app: AppConfig | None = None  # the platoon application (needs a world); None: the traffic generator
+    mac: MacConfig | None = None  # the Mode 4 MAC that schedules the application's packets

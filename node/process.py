@@ -15,26 +15,38 @@ subframes the vehicle fully processed. Exit codes: 0 done, 2 bad scenario or arg
 from __future__ import annotations
 
 import csv
+import dataclasses
+import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from node.config import NodeConfig
-from node.traffic import PeriodicTraffic, parse_payload
+from node.app import VehicleApp, split_frames
+from node.mac import SpsMac, sensing_report
+from node.traffic import HEADER_BYTES, Packet, PeriodicTraffic, parse_payload, payload_header
 from radio.iq import FrontEndTimeout, IqFormatError
 from radio.numerology import numerology_for_bandwidth
 from radio.sidelink.receiver import SidelinkReceiver
+from radio.sidelink import pssch
 from radio.sidelink.transmitter import SidelinkTransmitter, make_transmission
 from sumo_bridge.protocol import BridgeEnded, BridgeTimeout, ProtocolError, WorldState
 
 STARTUP_TIMEOUT_S = 120.0  # the bridge starts SUMO and waits for every process before state_0
 
 LOG_FIELDS = ("subframe", "event", "peer", "seq", "subchannel", "created_subframe", "rsrp_dbm")
+STATUS_FIELDS = ("k", "vehicle", "d_m", "v_mps", "a_mps2", "d_hat_m", "v_hat_mps")
+
+STALE_FRAME_MS = 100  # an application frame not on air after this long is dropped
 
 
 class VehicleRadio:
-    """The vehicle's functional core: packets to samples, samples to decoded packets (no sockets)."""
+    """The vehicle's functional core: packets to samples, samples to decoded packets (no sockets).
+
+    Traffic comes from the platoon application (node.app, scheduled by the Mode 4 MAC, node.mac) when
+    the scenario has one, else from the periodic generator (node.traffic, which picks its own
+    subchannel)."""
 
     def __init__(self, config: NodeConfig):
         self.config = config
@@ -45,22 +57,90 @@ class VehicleRadio:
         self.traffic = PeriodicTraffic(config.node_id, config.traffic, self.pool.n_subchannels, config.seed,
                                        config.processing_latency_ms)
         self._cyclic_shifts = np.random.default_rng(np.random.SeedSequence(config.seed, spawn_key=(config.node_id, 11)))
+        self.app = self.mac = None
+        if config.app is not None:
+            self.app = VehicleApp(config.app, config.node_id, config.seed)
+            self.mac = SpsMac(config.mac, self.pool.n_subchannels, config.seed * 65536 + config.node_id)
+            fmt = pssch.PsschFormat.from_mcs(config.traffic.mcs, self.pool.pssch_n_prb(config.mac.subchannels_per_tx),
+                                             config.traffic.transmission_format)
+            self._capacity = fmt.tbs // 8 - HEADER_BYTES
+            self._outbox: list[tuple[int, bytes]] = []  # (ms it may go on air, frame)
+            self._seq = 0
 
-    def transmit(self, subframe: int):
+    def transmit(self, subframe: int, state: WorldState | None = None):
         """(samples or None, the packet sent or None) for this subframe."""
-        packet = self.traffic.due(subframe)
+        grant = None
+        if self.app is None:
+            packet = self.traffic.due(subframe)
+        else:
+            packet, grant = self._app_packet(subframe, state)
         if packet is None:
             return None, None
         traffic = self.config.traffic
         tx = make_transmission(self.pool, packet.payload, packet.subchannel, mcs=traffic.mcs,
+                               n_subchannels=grant.n_subchannels if grant else 1,
                                transmission_format=traffic.transmission_format,
+                               priority=grant.priority if grant else 0,
+                               reservation_ms=grant.reservation_ms if grant else 0,
                                pscch_cyclic_shift=int(self._cyclic_shifts.choice((0, 3, 6, 9))))
         return self.transmitter.transmit([tx], subframe % 10), packet
 
-    def receive(self, subframe: int, samples: np.ndarray) -> list[dict]:
-        """Log rows for everything decoded in one received subframe."""
+    def _app_packet(self, k: int, state: WorldState):
+        """(packet, grant) or (None, None): the application's frames of ms k join the outbox, and go on
+        air, as many as fit one transport block, when the MAC grants a subframe. A frame waits
+        processing_latency_ms first (the paper's timing misalignment) and is dropped once stale."""
+        frames = self.app.step(k, state)
+        ready_at = k + self.config.processing_latency_ms
+        outbox = [e for e in self._outbox if e[1] > k - STALE_FRAME_MS] + [(ready_at, k, f) for f in frames]
+        self._outbox = outbox
+        ready = [e for e in outbox if e[0] <= k]  # a prefix: entries join in order, all with the same latency
+        arrived = any(e[0] == k for e in ready)
+        grant = self.mac.grant(k, sum(len(e[2]) for e in ready) if arrived else None)
+        if grant is None or not ready:
+            return None, None
+        taken, size = 0, 0
+        for _, _, f in ready:
+            if size + len(f) > self._capacity:
+                break
+            taken, size = taken + 1, size + len(f)
+        created = outbox[0][1]
+        body = b"".join(f for _, _, f in outbox[:taken])
+        self._outbox = outbox[taken:]
+        packet = Packet(self.config.node_id, self._seq, created, grant.subchannel,
+                        payload_header(self.config.node_id, self._seq, created) + body)
+        self._seq += 1
+        return packet, grant
+
+    def deliver(self, k: int, reception) -> None:
+        """The application frames and the MAC's sensing of one received subframe, delivered in ms k."""
+        if self.app is None:
+            return
+        for d in reception.decoded:
+            if d.transport_block is None:
+                continue
+            data = np.packbits(d.transport_block).tobytes()
+            if parse_payload(data) is None:
+                continue
+            try:
+                frames = split_frames(data[HEADER_BYTES:])
+            except ValueError as error:
+                print(f"vehicle {self.config.node_id}: dropped a malformed packet: {error}", file=sys.stderr)
+                continue
+            for kind, body in frames:
+                try:
+                    self.app.on_frame(k, kind, body)
+                except ValueError as error:
+                    print(f"vehicle {self.config.node_id}: dropped a malformed frame: {error}", file=sys.stderr)
+
+    def receive(self, subframe: int, samples: np.ndarray, deliver_k: int | None = None) -> list[dict]:
+        """Log rows for everything decoded in one received subframe; with an application, its frames
+        are delivered to it in ms deliver_k and the MAC senses the subframe."""
         rows = []
-        for d in self.receiver.receive(samples, subframe % 10).decoded:
+        reception = self.receiver.receive(samples, subframe % 10)
+        if self.app is not None:
+            self.mac.observe(subframe, *sensing_report(reception))
+            self.deliver(subframe if deliver_k is None else deliver_k, reception)
+        for d in reception.decoded:
             rsrp_dbm = 10 * np.log10(d.pssch_rsrp) if d.pssch_rsrp > 0 else float("-inf")
             if d.transport_block is None:
                 rows.append(dict(subframe=subframe, event="pssch_crc_fail", peer="", seq="", subchannel=d.subchannel,
@@ -75,8 +155,11 @@ class VehicleRadio:
         return rows
 
 
-def controller_command(config: NodeConfig, state: WorldState):
-    """The acceleration this vehicle's controller decides from state_k (None: it commands nothing)."""
+def controller_command(config: NodeConfig, state: WorldState, app: VehicleApp | None = None):
+    """The acceleration this vehicle's controller decides from state_k (None: it commands nothing). A
+    platoon follower applies what its leader last sent it."""
+    if app is not None and not app.is_leader:
+        return app.accel_mps2
     if config.controller is None:
         return None
     me = state.index(config.node_id)
@@ -104,13 +187,19 @@ def run_node(config: NodeConfig, front, out_dir: Path, bridge=None) -> int:
     timeout_s = config.peer_timeout_s
     log_path = out_dir / f"vehicle-{node_id}.csv"
     code = 0
+    status_handle = (out_dir / f"status-{node_id}.csv").open("w", newline="") if radio.app else None
+    status_log = None
+    if status_handle is not None:
+        status_log = csv.writer(status_handle)
+        status_log.writerow(STATUS_FIELDS)
     with log_path.open("w", newline="") as handle, front:
         log = csv.DictWriter(handle, fieldnames=LOG_FIELDS)
         log.writeheader()
         completed = 0
+        state = None
 
         def send(k: int, built=None) -> None:
-            samples, packet = built if built is not None else radio.transmit(k)
+            samples, packet = built if built is not None else radio.transmit(k, state)
             front.transmit(k, samples, power)
             if packet is not None:
                 log.writerow(dict(subframe=k, event="tx", peer="", seq=packet.seq, subchannel=packet.subchannel,
@@ -122,9 +211,11 @@ def run_node(config: NodeConfig, front, out_dir: Path, bridge=None) -> int:
                 bridge.handshake(STARTUP_TIMEOUT_S)
                 state = bridge.state(0, STARTUP_TIMEOUT_S)
             send(0)
+            if status_log is not None:
+                status_log.writerows(radio.app.log_rows(0))
             period = config.control_period_ms
             if bridge is not None and last > 0:
-                bridge.command(0, node_id, controller_command(config, state))
+                bridge.command(0, node_id, controller_command(config, state, radio.app))
             for k in range(config.duration_ms):
                 # What the vehicle sends never depends on the subframe just received (a one-subframe
                 # processing time, within the MAC's T1 >= 1 ms), so TX_{k+1} is built while the
@@ -134,17 +225,23 @@ def run_node(config: NodeConfig, front, out_dir: Path, bridge=None) -> int:
                 if k < last:
                     if bridge is not None:
                         state = bridge.state(k + 1, STARTUP_TIMEOUT_S if k == 0 else timeout_s)
-                    built = radio.transmit(k + 1)
+                    built = radio.transmit(k + 1, state)
                 received = front.receive(k, timeout_s)
                 if built is not None:
                     send(k + 1, built)
+                # The application hears RX_k in ms k+1, the ms it last stepped (at the end: k itself).
+                deliver_k = k + 1 if k < last else k
                 if received.samples is not None:
-                    log.writerows(radio.receive(k, received.samples))
+                    log.writerows(radio.receive(k, received.samples, deliver_k))
+                if status_log is not None and k < last:
+                    status_log.writerows(radio.app.log_rows(k + 1))
                 if bridge is not None and k + 1 < last and (k + 1) % period == 0:
-                    bridge.command(k + 1, node_id, controller_command(config, state))
+                    bridge.command(k + 1, node_id, controller_command(config, state, radio.app))
                 completed = k + 1
                 if k % 100 == 99:
                     handle.flush()
+                    if status_handle is not None:
+                        status_handle.flush()
         except FrontEndTimeout as error:
             print(f"vehicle {node_id}: {error}; stopping", file=sys.stderr)
             code = 3
@@ -159,6 +256,12 @@ def run_node(config: NodeConfig, front, out_dir: Path, bridge=None) -> int:
         finally:
             if bridge is not None:
                 bridge.close()
+            if status_handle is not None:
+                status_handle.close()
         # The subframes this vehicle fully processed: an interrupted run is judged only up to there.
         log.writerow(dict(subframe=completed, event="end", peer="", seq="", subchannel="", created_subframe="", rsrp_dbm=""))
+    if radio.app is not None:
+        summary = {"vehicle": node_id, "leader": radio.app.is_leader, "mode": radio.app.config.mode,
+                   "sent": radio.app.sent, "mac": dataclasses.asdict(radio.mac.stats), "ms_completed": completed}
+        (out_dir / f"app-{node_id}.json").write_text(json.dumps(summary, indent=2))
     return code

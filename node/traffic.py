@@ -50,6 +50,11 @@ class Packet:
     payload: bytes
 
 
+def payload_header(sender: int, seq: int, created_subframe: int) -> bytes:
+    """The header every payload starts with, so receptions can be matched to transmissions."""
+    return _HEADER.pack(_MAGIC, sender, seq, created_subframe, 1)
+
+
 def parse_payload(payload: bytes) -> tuple[int, int, int] | None:
     """(sender, seq, created subframe) of a payload this generator made; None for anything else."""
     if len(payload) < HEADER_BYTES:
@@ -80,7 +85,7 @@ class PeriodicTraffic:
         if not self.config.enabled or created < self.offset_ms or (created - self.offset_ms) % self.config.period_ms:
             return None
         sub = self.config.subchannel if self.config.subchannel >= 0 else int(self._rng.integers(self.n_subchannels))
-        header = _HEADER.pack(_MAGIC, self.node_id, self._seq, created, 1)
+        header = payload_header(self.node_id, self._seq, created)
         payload = header + bytes(self.config.payload_bytes - HEADER_BYTES)
         packet = Packet(self.node_id, self._seq, created, sub, payload)
         self._seq += 1
