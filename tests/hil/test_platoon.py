@@ -1,0 +1,41 @@
+"""The platoon application end to end over real processes: SUMO bridge, emulator, two vehicles with
+the Mode 4 MAC, parallel communications or the 10 ms baseline, CACC at the leader."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+HIL = [sys.executable, "-m", "hil.cli"]
+SDR2 = Path(__file__).resolve().parents[2] / "scenarios" / "sdr2.toml"
+
+
+def run(tmp_path, mode):
+    out = tmp_path / mode
+    result = subprocess.run([*HIL, "run", str(SDR2), "--out", str(out), "--set", "run.duration_ms=1200",
+                             "--set", f"app.mode={mode}"], capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout + result.stderr
+    return json.loads((out / "metrics.json").read_text()), result.stdout
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("platoon")
+    return {mode: run(tmp, mode) for mode in ("predictive", "baseline")}
+
+
+def test_baseline_sends_a_status_every_10_ms_and_keeps_the_gap(runs):
+    metrics, stdout = runs["baseline"]
+    follower = metrics["status"]["followers"]["2"]
+    assert follower["status_packets_per_s"] == pytest.approx(100.0, abs=1.0)
+    assert follower["error_p95"] < 0.15 and follower["max_gap_shortfall_m"] < 0.3
+    assert "baseline: follower" in stdout
+
+
+def test_prediction_sends_fewer_status_packets_over_the_air(runs):
+    predictive = runs["predictive"][0]["status"]["followers"]["2"]
+    baseline = runs["baseline"][0]["status"]["followers"]["2"]
+    assert predictive["status_packets_per_s"] < baseline["status_packets_per_s"] / 2
+    assert predictive["sent"]["calibration"] >= 10  # a model every 100 ms
+    assert predictive["max_gap_shortfall_m"] < 0.3  # the leader's CACC keeps the follower at 10 m
