@@ -14,7 +14,10 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	$(VENV)/bin/hil link pssch --mcs 21 --transmission-format 1 --payload-bytes 300 --snr-db 8:13:0.5 --max-frames 300 --out out/demo
-	$(VENV)/bin/hil run scenarios/sumo_platoon.toml --set run.duration_ms=3000 --out out/demo/sumo_platoon
+	$(VENV)/bin/hil run scenarios/hil3.toml --out out/demo/hil3-predictive
+	$(VENV)/bin/hil run scenarios/hil3.toml --set app.mode=baseline --out out/demo/hil3-baseline
+	$(VENV)/bin/hil compare out/demo/hil3-predictive out/demo/hil3-baseline
+	@echo "plots: out/demo/pssch.png out/demo/hil3-*/status.png out/demo/hil3-*/trajectory.png"
 
 test: $(STAMP)
 	$(PY) -m pytest

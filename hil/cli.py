@@ -209,6 +209,36 @@ def status_table(status: dict) -> str:
     return "\n".join(lines)
 
 
+def _compare_parser(sub) -> None:
+    p = sub.add_parser("compare", help="compare the platoon figures of finished runs (e.g. predictive vs baseline)",
+                       description="Print one table of the application figures of run directories.")
+    p.add_argument("runs", type=Path, nargs="+", help="run directories (each with a metrics.json)")
+    p.set_defaults(func=run_compare)
+
+
+def run_compare(args) -> int:
+    header = (f"{'run':<24} {'mode':<10} {'follower':>8} {'status/s':>9} {'all pkt/s':>9} {'err mean':>9} "
+              f"{'err p95':>8} {'err max':>8} {'gap short m':>11}  losses (half duplex, collision, channel)")
+    print(header)
+    for run in args.runs:
+        try:
+            metrics = json.loads((run / "metrics.json").read_text())
+        except (OSError, ValueError) as error:
+            print(f"hil compare: {run}: no readable metrics.json ({error})", file=sys.stderr)
+            return 2
+        status = metrics.get("status")
+        if not status:
+            print(f"hil compare: {run}: the run has no platoon application figures", file=sys.stderr)
+            return 2
+        losses = metrics.get("losses", {})
+        for f, s in status["followers"].items():
+            print(f"{run.name:<24} {status['mode']:<10} {f:>8} {s['status_packets_per_s']:9.1f} "
+                  f"{s['all_packets_per_s']:9.1f} {s['error_mean']:9.3f} {s['error_p95']:8.3f} {s['error_max']:8.3f} "
+                  f"{s['max_gap_shortfall_m']:11.3f}  {losses.get('half_duplex', 0)}, {losses.get('collision', 0)}, "
+                  f"{losses.get('channel', 0)}")
+    return 0
+
+
 def _process_parser(sub) -> None:
     p = sub.add_parser("node", help="run one vehicle process by hand", add_help=False)
     p.set_defaults(func=None, entry="node")
@@ -323,6 +353,7 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     _link_parser(sub)
     _run_parser(sub)
+    _compare_parser(sub)
     _process_parser(sub)
     args = parser.parse_args(argv)
     return args.func(args)

@@ -72,7 +72,7 @@ def _stop_all(processes: dict[str, subprocess.Popen], already_signalled: bool = 
 
 def launch(scenario_path: Path, overrides: list[str], scenario: Scenario, run_dir: Path, progress=None) -> RunOutcome:
     """Run the testbed; `progress(subframes_done)` is called as the emulator reports."""
-    from hil.plots import plot_prr_by_distance, plot_trajectory
+    from hil.plots import plot_prr_by_distance, plot_status, plot_trajectory
     from hil.results import compute_metrics, compute_status_metrics
 
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -136,6 +136,9 @@ def launch(scenario_path: Path, overrides: list[str], scenario: Scenario, run_di
     status = compute_status_metrics(scenario, run_dir)
     if status is not None:
         metrics["status"] = status
+        followers = [int(f) for f in status["followers"]]
+        if followers:
+            plot_status(run_dir, status["leader"], followers, run_dir / "status.png", scenario.name)
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
     if metrics["attempts"]:
         plot_prr_by_distance(metrics, run_dir / "prr_by_distance.png", scenario.name)

@@ -100,3 +100,40 @@ def plot_trajectory(trajectory_csv: Path, path: Path, title: str) -> Path | None
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def plot_status(run_dir: Path, leader: int, followers, path: Path, title: str) -> Path | None:
+    """Per follower, like the paper's Figs. "sdr" and "sumoRes": the leader's status recovery error
+    |d_hat - d| + |v_hat - v| against time, with the ms at which the follower produced status and
+    model calibration packets (they go on air when the MAC grants, within T2 = 20 ms), and its gap."""
+    import csv
+
+    def read(p: Path):
+        with p.open(newline="") as handle:
+            return list(csv.DictReader(handle))
+
+    leader_rows = read(run_dir / f"status-{leader}.csv")
+    fig, axes = plt.subplots(len(followers), 1, figsize=(8, 3.2 * len(followers)), squeeze=False)
+    for ax, follower in zip(axes[:, 0], followers):
+        seen = {int(r["k"]): r for r in leader_rows if int(r["vehicle"]) == follower and r["d_hat_m"] != ""}
+        mine = read(run_dir / f"status-{follower}.csv")
+        t, err = [], []
+        for r in mine:
+            s = seen.get(int(r["k"]))
+            if s is not None:
+                t.append(int(r["k"]) / 1000)
+                err.append(abs(float(s["d_hat_m"]) - float(r["d_m"])) + abs(float(s["v_hat_mps"]) - float(r["v_mps"])))
+        ax.plot(t, err, lw=0.8, label="status recovery error at the leader")
+        top = max(err) if err else 1.0
+        for kind, y, marker in (("status", 1.02, "|"), ("calibration", 1.08, "x"), ("correction", 1.14, "^")):
+            ks = [int(r["k"]) / 1000 for r in mine if kind in r.get("sent", "").split(";")]
+            ax.plot(ks, [top * y] * len(ks), marker, ls="none", ms=6, label=f"{kind} packet produced ({len(ks)})")
+        ax.set_ylabel("|d err| + |v err|")
+        ax.set_title(f"{title}: follower {follower}")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7, loc="upper right")
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

@@ -93,6 +93,7 @@ class VehicleApp:
             self.source = Source(config.predictive, vehicle_id, seed)
             self._baseline_rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(vehicle_id, 41)))
         self._true = None
+        self.kinds_sent: list[str] = []  # what the follower's last step produced, for the status log
 
     def step(self, k: int, state) -> list[bytes]:
         """Frames to send for ms k, given the bridge's state_k (sourcing the true status)."""
@@ -109,8 +110,9 @@ class VehicleApp:
                 if k % self.config.baseline_interval_ms == 0:
                     noise = self._baseline_rng.standard_normal(3) * np.array(self.config.predictive.sensor_noise_std)
                     packets = [encode(StatusPacket(self.vehicle_id, k, tuple(float(x) for x in np.add(status, noise))))]
-            for p in packets:
-                self.sent[_KIND_NAMES[p[0]]] += 1
+            self.kinds_sent = [_KIND_NAMES[p[0]] for p in packets]
+            for kind in self.kinds_sent:
+                self.sent[kind] += 1
             return [frame(PREDICTIVE, p) for p in packets]
         out = [frame(PREDICTIVE, p) for p in self.destination.step(k)]
         self.sent["confirmation"] += len(out)
@@ -151,15 +153,16 @@ class VehicleApp:
                 self.accel_mps2 = accel
 
     def log_rows(self, k: int) -> list[tuple]:
-        """(k, vehicle, d, v, a, d_hat, v_hat) rows for ms k: a follower logs its true status and the
-        estimate it believes the leader holds; the leader logs what it recovered of each follower."""
+        """(k, vehicle, d, v, a, d_hat, v_hat, sent) rows for ms k: a follower logs its true status, the
+        estimate it believes the leader holds and the packets it produced; the leader logs what it
+        recovered of each follower."""
         if self.is_leader:
             rows = []
             for f in self.config.platoon[1:]:
                 e = self.destination.estimate(f, k)
-                rows.append((k, f, "", "", "", *(("", "") if e is None else (e[0], e[1]))))
+                rows.append((k, f, "", "", "", *(("", "") if e is None else (e[0], e[1])), ""))
             return rows
         d, v, a = self._true
         e = self.source.estimate(k) if self.config.mode == "predictive" else None
-        return [(k, self.vehicle_id, d, v, a, *(("", "") if e is None else (e[0], e[1])))]
+        return [(k, self.vehicle_id, d, v, a, *(("", "") if e is None else (e[0], e[1])), ";".join(self.kinds_sent))]
 

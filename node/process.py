@@ -36,7 +36,7 @@ from sumo_bridge.protocol import BridgeEnded, BridgeTimeout, ProtocolError, Worl
 STARTUP_TIMEOUT_S = 120.0  # the bridge starts SUMO and waits for every process before state_0
 
 LOG_FIELDS = ("subframe", "event", "peer", "seq", "subchannel", "created_subframe", "rsrp_dbm")
-STATUS_FIELDS = ("k", "vehicle", "d_m", "v_mps", "a_mps2", "d_hat_m", "v_hat_mps")
+STATUS_FIELDS = ("k", "vehicle", "d_m", "v_mps", "a_mps2", "d_hat_m", "v_hat_mps", "sent")
 
 STALE_FRAME_MS = 100  # an application frame not on air after this long is dropped
 

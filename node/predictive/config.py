@@ -28,6 +28,7 @@ class PredictiveConfig:
     check_every_ms: int = 10
     threshold: float = 0.1
     lms_window: int = 100
+    lms_ridge: float = 0.0  # 0: the paper's eq. "lms" exactly; > 0: regularised toward KINEMATIC_MODEL (model.py)
     confirmation_timeout_ms: int = 10
     confirmation_repeats: int = 3
     t_correction_ms: int = 1000
@@ -53,6 +54,8 @@ class PredictiveConfig:
             ("threshold", threshold_ok, "must be a finite number > 0"),
             ("lms_window", whole(self.lms_window) and self.lms_window >= 3,
              "must be an integer >= 3 (three unknowns per row of the model)"),
+            ("lms_ridge", isinstance(self.lms_ridge, (int, float)) and not isinstance(self.lms_ridge, bool)
+             and math.isfinite(self.lms_ridge) and self.lms_ridge >= 0, "must be a finite number >= 0"),
             ("confirmation_timeout_ms", whole(timeout) and 2 <= timeout < self.t_model_ms,
              "must be an integer >= 2 (a confirmation leaves 1 ms after the calibration arrives) and below "
              "t_model_ms (one calibration in flight at a time)"),

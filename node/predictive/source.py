@@ -117,7 +117,7 @@ class Source:
 
         if (k % cfg.t_model_ms == 0 and self._pending is None
                 and len(self._samples) == cfg.lms_window + 1):
-            model = estimate_model(np.array(self._samples))
+            model = estimate_model(np.array(self._samples), self.config.lms_ridge)
             packets.append(encode(CalibrationPacket(vehicle, k, model, observed)))
             self.sent["calibration"] += 1
             if cfg.calibration_confirmation:

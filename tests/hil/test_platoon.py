@@ -36,6 +36,8 @@ def test_baseline_sends_a_status_every_10_ms_and_keeps_the_gap(runs):
 def test_prediction_sends_fewer_status_packets_over_the_air(runs):
     predictive = runs["predictive"][0]["status"]["followers"]["2"]
     baseline = runs["baseline"][0]["status"]["followers"]["2"]
-    assert predictive["status_packets_per_s"] < baseline["status_packets_per_s"] / 2
+    # issue 5: at least 5 times fewer OTA status packets than the 10 ms baseline (all kinds counted)
+    assert predictive["all_packets_per_s"] * 5 <= baseline["status_packets_per_s"]
+    assert predictive["error_p95"] < 0.1  # the scenario's threshold, outside short transients
     assert predictive["sent"]["calibration"] >= 10  # a model every 100 ms
     assert predictive["max_gap_shortfall_m"] < 0.3  # the leader's CACC keeps the follower at 10 m

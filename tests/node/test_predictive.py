@@ -385,3 +385,25 @@ def test_default_config_is_the_papers():
     assert (config.t_model_ms, config.check_every_ms, config.threshold, config.lms_window,
             config.confirmation_timeout_ms, config.t_correction_ms) == (100, 10, 0.1, 100, 10, 1000)
     assert config.calibration_confirmation and config.corrections and config.timestamps
+
+
+def test_ridge_lms_spans_the_paper_fit_and_the_kinematic_prior():
+    """lms_ridge -> 0 is eq. "lms" (numpy's least squares); a huge ridge is the kinematic prior; in
+    between, a window where d and v barely move (collinear rows) keeps the prior's dynamics."""
+    from node.predictive.model import KINEMATIC_MODEL
+
+    rng = np.random.default_rng(5)
+    s = rng.normal(size=(101, 3))
+    truth = np.array([[0.9, 0.1, 0.2], [0.05, 0.95, 0.001]])
+    for i in range(1, 101):
+        s[i, :2] = truth @ s[i - 1]
+    lstsq = np.linalg.lstsq(s[:-1], s[1:, :2], rcond=None)[0].T
+    np.testing.assert_allclose(np.reshape(estimate_model(s, 1e-9), (2, 3)), lstsq, atol=1e-8)
+    np.testing.assert_allclose(estimate_model(s, 1e9), KINEMATIC_MODEL, atol=1e-6)
+    # cruise at 10 m gap, 10 m/s, a = 0, with 1 cm / 1 cm/s sensor noise: the plain fit wanders, the
+    # ridge fit keeps v(t) = v(t-1) (+ a dt) and d(t) = d(t-1) within 1e-3
+    cruise = np.column_stack([10 + 0.01 * rng.normal(size=101), 10 + 0.01 * rng.normal(size=101), np.zeros(101)])
+    ridge = np.reshape(estimate_model(cruise, 100.0), (2, 3))
+    np.testing.assert_allclose(ridge[:, :2], np.eye(2), atol=1e-3)
+    plain = np.reshape(estimate_model(cruise), (2, 3))
+    assert np.abs(plain[:, :2] - np.eye(2)).max() > 0.05
