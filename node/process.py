@@ -24,7 +24,7 @@ import numpy as np
 
 from node.config import NodeConfig
 from node.app import VehicleApp, split_frames
-from node.mac import SpsMac, sensing_report
+from node.mac import MacConfig, SpsMac, sensing_report
 from node.traffic import HEADER_BYTES, Packet, PeriodicTraffic, parse_payload, payload_header
 from radio.iq import FrontEndTimeout, IqFormatError
 from radio.numerology import numerology_for_bandwidth
@@ -58,9 +58,11 @@ class VehicleRadio:
                                        config.processing_latency_ms)
         self._cyclic_shifts = np.random.default_rng(np.random.SeedSequence(config.seed, spawn_key=(config.node_id, 11)))
         self.app = self.mac = None
+        self._waiting: Packet | None = None  # a generator packet the MAC has not granted yet
+        if config.app is not None or config.traffic.scheduler == "mac":
+            self.mac = SpsMac(config.mac or MacConfig(), self.pool.n_subchannels, config.seed * 65536 + config.node_id)
         if config.app is not None:
             self.app = VehicleApp(config.app, config.node_id, config.seed)
-            self.mac = SpsMac(config.mac, self.pool.n_subchannels, config.seed * 65536 + config.node_id)
             fmt = pssch.PsschFormat.from_mcs(config.traffic.mcs, self.pool.pssch_n_prb(config.mac.subchannels_per_tx),
                                              config.traffic.transmission_format)
             self._capacity = fmt.tbs // 8 - HEADER_BYTES
@@ -70,10 +72,12 @@ class VehicleRadio:
     def transmit(self, subframe: int, state: WorldState | None = None):
         """(samples or None, the packet sent or None) for this subframe."""
         grant = None
-        if self.app is None:
-            packet = self.traffic.due(subframe)
-        else:
+        if self.app is not None:
             packet, grant = self._app_packet(subframe, state)
+        elif self.mac is not None:
+            packet, grant = self._scheduled_packet(subframe)
+        else:
+            packet = self.traffic.due(subframe)
         if packet is None:
             return None, None
         traffic = self.config.traffic
@@ -84,6 +88,18 @@ class VehicleRadio:
                                reservation_ms=grant.reservation_ms if grant else 0,
                                pscch_cyclic_shift=int(self._cyclic_shifts.choice((0, 3, 6, 9))))
         return self.transmitter.transmit([tx], subframe % 10), packet
+
+    def _scheduled_packet(self, k: int):
+        """(packet, grant) or (None, None): the generator's packet waits for the subframe and
+        subchannel the MAC grants (a newer packet replaces one still waiting, as in the MAC)."""
+        new = self.traffic.due(k)
+        if new is not None:
+            self._waiting = new
+        grant = self.mac.grant(k, len(new.payload) if new is not None else None)
+        if grant is None or self._waiting is None:
+            return None, None
+        p, self._waiting = self._waiting, None
+        return Packet(p.sender, p.seq, p.created_subframe, grant.subchannel, p.payload), grant
 
     def _app_packet(self, k: int, state: WorldState):
         """(packet, grant) or (None, None): the application's frames of ms k join the outbox, and go on
@@ -137,8 +153,9 @@ class VehicleRadio:
         are delivered to it in ms deliver_k and the MAC senses the subframe."""
         rows = []
         reception = self.receiver.receive(samples, subframe % 10)
-        if self.app is not None:
+        if self.mac is not None:
             self.mac.observe(subframe, *sensing_report(reception))
+        if self.app is not None:
             self.deliver(subframe if deliver_k is None else deliver_k, reception)
         for d in reception.decoded:
             rsrp_dbm = 10 * np.log10(d.pssch_rsrp) if d.pssch_rsrp > 0 else float("-inf")

@@ -24,6 +24,7 @@ class TrafficConfig:
     subchannel: int = -1  # -1: a random subchannel for every packet
     offset_ms: int = -1  # first packet; -1: random within the first period
     enabled: bool = True
+    scheduler: str = "own"  # own: the generator picks the subchannel and sends at once; mac: the Mode 4 MAC schedules
 
     def __post_init__(self) -> None:
         checks = (
@@ -33,6 +34,7 @@ class TrafficConfig:
             ("transmission_format", self.transmission_format in (0, 1), "must be 0 or 1"),
             ("subchannel", self.subchannel >= -1, "must be -1 (random) or a subchannel index"),
             ("offset_ms", self.offset_ms >= -1, "must be -1 (random) or >= 0"),
+            ("scheduler", self.scheduler in ("own", "mac"), "must be 'own' or 'mac'"),
         )
         for name, ok, message in checks:
             if not ok:
