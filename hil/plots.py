@@ -113,6 +113,10 @@ def plot_status(run_dir: Path, leader: int, followers, path: Path, title: str) -
             return list(csv.DictReader(handle))
 
     leader_rows = read(run_dir / f"status-{leader}.csv")
+    positions: dict[int, dict[int, tuple[float, float]]] = {}
+    if (run_dir / "trajectory.csv").exists():
+        for r in read(run_dir / "trajectory.csv"):
+            positions.setdefault(int(r["vehicle"]), {})[int(r["k"])] = (float(r["x_m"]), float(r["y_m"]))
     fig, axes = plt.subplots(len(followers), 1, figsize=(8, 3.2 * len(followers)), squeeze=False)
     for ax, follower in zip(axes[:, 0], followers):
         seen = {int(r["k"]): r for r in leader_rows if int(r["vehicle"]) == follower and r["d_hat_m"] != ""}
@@ -129,6 +133,12 @@ def plot_status(run_dir: Path, leader: int, followers, path: Path, title: str) -
             ks = [int(r["k"]) / 1000 for r in mine if kind in r.get("sent", "").split(";")]
             ax.plot(ks, [top * y] * len(ks), marker, ls="none", ms=6, label=f"{kind} packet produced ({len(ks)})")
         ax.set_ylabel("|d err| + |v err|")
+        if follower in positions and leader in positions:
+            ks = sorted(set(positions[follower]) & set(positions[leader]))
+            dist = [math.dist(positions[follower][k], positions[leader][k]) for k in ks]
+            twin = ax.twinx()
+            twin.plot([k / 1000 for k in ks], dist, color="grey", lw=0.8, ls="--")
+            twin.set_ylabel("distance to the leader (m, dashed)")
         ax.set_title(f"{title}: follower {follower}")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7, loc="upper right")

@@ -41,3 +41,19 @@ def test_prediction_sends_fewer_status_packets_over_the_air(runs):
     assert predictive["error_p95"] < 0.1  # the scenario's threshold, outside short transients
     assert predictive["sent"]["calibration"] >= 10  # a model every 100 ms
     assert predictive["max_gap_shortfall_m"] < 0.3  # the leader's CACC keeps the follower at 10 m
+
+
+def test_timestamps_keep_both_ends_aligned_under_processing_latency(tmp_path):
+    """The follower's packets leave 5 ms after they are made (the paper's timing misalignment): with
+    timestamps the leader re-anchors at the packet's time and agrees with the follower most of the
+    time; without, it anchors at arrival and the two estimates part."""
+    aligned = {}
+    for timestamps in ("true", "false"):
+        out = tmp_path / timestamps
+        result = subprocess.run([*HIL, "run", str(SDR2), "--out", str(out), "--set", "run.duration_ms=1500",
+                                 "--set", "vehicles[1].processing_latency_ms=5",
+                                 "--set", f"predictive.timestamps={timestamps}"], capture_output=True, text=True,
+                                timeout=600)
+        assert result.returncode == 0, result.stdout + result.stderr
+        aligned[timestamps] = json.loads((out / "metrics.json").read_text())["status"]["followers"]["2"]["aligned_fraction"]
+    assert aligned["true"] > 0.7 and aligned["false"] < 0.3
