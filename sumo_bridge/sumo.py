@@ -59,6 +59,7 @@ class SumoWorld:
         self._set_speed = None  # libsumo's compiled setSpeed, when the wheel exposes it
         self._ids = np.array(self.ids, dtype=np.int32)
         self._lane_index: dict[str, tuple[int, int]] = {}
+        self._last_lanes: tuple[list, list] | None = None  # lane ids and positions of the last read
         self._label = None
         self.k = 0
 
@@ -179,7 +180,20 @@ class SumoWorld:
         vehicle = self._sim.vehicle
         try:
             if self._getters:  # libsumo
-                return [list(map(g, self._sid)) for g in self._getters]
+                position, speed, angle, lane_id, lane_pos = self._getters
+                sid = self._sid
+                columns = [list(map(position, sid)), list(map(speed, sid)), list(map(angle, sid)), None,
+                           list(map(lane_pos, sid))]
+                # Lane changes are off, so a vehicle is on a new lane exactly when its lane position
+                # went down (it starts the next lane near 0): only then is its lane id read again.
+                last = self._last_lanes
+                if last is None:
+                    columns[3] = list(map(lane_id, sid))
+                else:
+                    columns[3] = [lid if pos >= last_pos else lane_id(s)
+                                  for s, pos, lid, last_pos in zip(sid, columns[4], *last)]
+                self._last_lanes = (columns[3], columns[4])
+                return columns
             results = vehicle.getAllSubscriptionResults()
             return [[results[s][var] for s in self._sid] for var in _READ]
         except (KeyError, Exception) as exc:

@@ -182,3 +182,30 @@ def test_given_sumocfg_keeps_its_own_additional_files(tmp_path, world_of):
     assert state.position_m[0, 0] == pytest.approx(100.0)
     assert "marker" in w._sim.poi.getIDList()
     assert ET.parse(cfg).find(".//additional-files") is not None
+
+
+def test_a_vehicle_crossing_onto_the_next_edge_finds_its_front(tmp_path, world_of):
+    """Lane ids are re-read when a lane position drops: the follower, once on the leader's edge, has
+    it in front, and the gap is their positions on that edge less the length."""
+    import subprocess
+
+    from sumo_bridge.network import sumo_binary
+
+    (tmp_path / "n.nod.xml").write_text('<nodes><node id="a" x="0" y="0"/><node id="b" x="100" y="0"/>'
+                                        '<node id="c" x="1000" y="0"/></nodes>')
+    (tmp_path / "e.edg.xml").write_text('<edges><edge id="e1" from="a" to="b" numLanes="1" speed="40"/>'
+                                        '<edge id="e2" from="b" to="c" numLanes="1" speed="40"/></edges>')
+    net = tmp_path / "two.net.xml"
+    subprocess.run([sumo_binary("netconvert"), "--node-files", str(tmp_path / "n.nod.xml"), "--edge-files",
+                    str(tmp_path / "e.edg.xml"), "-o", str(net)], check=True, capture_output=True)
+    s = load({"world": {"kind": "sumo", "net_file": str(net)},
+              "platoons": [{"vehicles": [1], "edges": ["e2"], "leader_start_m": 30.0},
+                           {"vehicles": [2], "edges": ["e1", "e2"], "leader_start_m": 95.0}],
+              "vehicles": [{"id": 1}, {"id": 2}]})
+    w = world_of(s)
+    state = w.start()
+    assert state.front.tolist() == [-1, -1]  # on different edges
+    for _ in range(1500):
+        state = w.step({})
+    assert state.front.tolist() == [-1, 1]
+    assert state.gap_m[1] == pytest.approx(state.position_m[0, 0] - 5.0 - state.position_m[1, 0], abs=1e-6)
