@@ -119,6 +119,11 @@ class VehicleRadio:
             if size + len(f) > self._capacity:
                 break
             taken, size = taken + 1, size + len(f)
+        if taken == 0:  # a frame larger than the transport block can never go: drop it, say so
+            print(f"vehicle {self.config.node_id}: dropped a {len(ready[0][2])}-byte frame larger than the "
+                  f"{self._capacity}-byte transport block (traffic.mcs)", file=sys.stderr)
+            self._outbox = outbox[1:]
+            return None, None
         created = outbox[0][1]
         body = b"".join(f for _, _, f in outbox[:taken])
         self._outbox = outbox[taken:]
