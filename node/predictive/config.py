@@ -36,6 +36,7 @@ class PredictiveConfig:
     calibration_confirmation: bool = True
     corrections: bool = True
     timestamps: bool = True
+    correct_unconfirmed: bool = False  # True (ours, not the paper's): an unconfirmed calibration triggers a correction at once
 
     def __post_init__(self) -> None:
         def whole(value) -> bool:

@@ -22,6 +22,10 @@ through; if every repeat is lost, the ends disagree until the next correction pa
 with one-way confirmations; the repeats make it rare). Off: the source uses the new model from
 k_c + 1 at once, the destination from the same ms on arrival.
 
+No confirmation by the agreed ms (correct_unconfirmed, our addition): the destination may have
+switched while we did not, so a correction packet (our model and status) goes at once instead of
+leaving the two apart until the next periodic correction.
+
 The calibration carries the current status as the paper says, but re-anchoring is left to status and
 correction packets: the destination may not adopt a status the source does not know it has. The
 schedules (corrections at k % T_correction == 0, checks at k % check_every_ms == 0, calibrations at
@@ -95,15 +99,18 @@ class Source:
         cfg, track, vehicle = self.config, self._track, self.vehicle_id
 
         pending = self._pending
+        unconfirmed = False
         if pending is not None and k == pending[0] + cfg.confirmation_timeout_ms:
             if pending[2]:
                 track.switch(k, pending[1])
                 self.switches += 1
+            else:
+                unconfirmed = cfg.correct_unconfirmed
             self._pending = None
         track.advance(k)
 
         packets = []
-        if cfg.corrections and k % cfg.t_correction_ms == 0:
+        if cfg.corrections and (k % cfg.t_correction_ms == 0 or unconfirmed):
             model = track.model
             track.anchor(k, observed, model)
             packets.append(encode(CorrectionPacket(vehicle, k, model, observed)))

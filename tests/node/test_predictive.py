@@ -407,3 +407,14 @@ def test_ridge_lms_spans_the_paper_fit_and_the_kinematic_prior():
     np.testing.assert_allclose(ridge[:, :2], np.eye(2), atol=1e-3)
     plain = np.reshape(estimate_model(cruise), (2, 3))
     assert np.abs(plain[:, :2] - np.eye(2)).max() > 0.05
+
+
+def test_correct_unconfirmed_repairs_a_lost_confirmation_at_once():
+    """Every repeat of one confirmation lost (as above): with correct_unconfirmed the source, left
+    without a confirmation at the agreed ms, sends a correction at once, so the ends part for no
+    more than that ms instead of until the next periodic correction."""
+    lose = lambda k, kind, vehicle, ts: kind == CONFIRMATION and ts == 1200  # noqa: E731
+    paper = run(PredictiveConfig(), {1: PAPER}, lose=lose).same()
+    ours = run(PredictiveConfig(correct_unconfirmed=True), {1: PAPER}, lose=lose).same()
+    assert (~paper[1211:2000]).sum() > 50  # the paper's protocol: a long mismatch
+    assert ours[1211:].all()  # the correction of ms 1210 re-anchored both ends on the source's model
