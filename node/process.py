@@ -7,9 +7,15 @@ after decoding RX_{k-1} (on control steps only, k a multiple of control_period_m
 holds in between). So the bridge steps k -> k+1 while the emulator computes RX_k, off the
 subframe's critical path (the bridge applies command_k before its step k+1).
 
+What goes on air comes from the platoon application (node.app: parallel communications at a
+follower, recovery and CACC at the leader) scheduled by the Mode 4 MAC (node.mac: grant before
+TX_k, sensing after RX_k; RX_k's frames reach the application in ms k+1), or from the periodic
+generator (node.traffic), on its own subchannel or through the MAC.
+
 The event log `vehicle-<id>.csv` is written as the run goes (flushed every 100 subframes and on every
 exit path), so an interrupted run keeps what it had; its last row, `end`, gives the number of
-subframes the vehicle fully processed. Exit codes: 0 done, 2 bad scenario or arguments,
+subframes the vehicle fully processed. With the application, `status-<id>.csv` logs the statuses
+every ms and `app-<id>.json` the packet counts and MAC events at the end. Exit codes: 0 done, 2 bad scenario or arguments,
 3 the emulator or the bridge stopped answering (or broke its protocol), 130 interrupted.
 """
 from __future__ import annotations
