@@ -1,4 +1,6 @@
 """Scenario files: every bad key is an error naming it; overrides reach every field."""
+from pathlib import Path
+
 import pytest
 
 from hil.scenario import ScenarioError, load
@@ -69,3 +71,12 @@ def test_missing_and_broken_files(tmp_path):
         load(tmp_path / "absent.toml")
     with pytest.raises(ScenarioError, match="not valid TOML"):
         load(write(tmp_path, "[run\n"))
+
+
+def test_application_sections_are_checked_naming_the_key():
+    cases = {"predictive.threshold=-1": "predictive.PredictiveConfig.threshold", "mac.rri_ms=10": "mac.MacConfig.rri_ms",
+             'app.mode="fast"': "app.mode", "predictive.bogus=1": "predictive.bogus", "app.leader=3": "app.leader",
+             'vehicles[1].controller="gap_keeping"': "vehicles[1].controller"}
+    for override, key in cases.items():
+        with pytest.raises(ScenarioError, match=key.replace("[", r"\[").replace("]", r"\]")):
+            load(Path(__file__).resolve().parents[2] / "scenarios" / "sdr2.toml", [override])
