@@ -209,3 +209,36 @@ def test_a_vehicle_crossing_onto_the_next_edge_finds_its_front(tmp_path, world_o
         state = w.step({})
     assert state.front.tolist() == [-1, 1]
     assert state.gap_m[1] == pytest.approx(state.position_m[0, 0] - 5.0 - state.position_m[1, 0], abs=1e-6)
+
+
+def test_attach_to_a_sumo_already_running_elsewhere(tmp_path, world_of):
+    """interface = "traci" with traci_host: the bridge drives a SUMO it did not start (here a child
+    `sumo --remote-port`, loaded with the same platoon), through the same code path."""
+    import socket
+    import subprocess
+
+    from sumo_bridge.network import Placement, sumo_binary, write_routes
+
+    net = build_highway(tmp_path, 1500.0, 2)
+    routes = write_routes(tmp_path / "p.rou.xml", [Placement(1, ("forward",), 100.0, 0, 10.0),
+                                                   Placement(2, ("forward",), 85.0, 0, 10.0)], 5.0)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    sumo = subprocess.Popen([sumo_binary("sumo"), "-n", str(net), "-r", str(routes), "--remote-port", str(port),
+                             "--step-length", "0.001", "--step-method.ballistic", "true", "--no-step-log", "true"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        s = scenario(world={"interface": "traci", "traci_host": "127.0.0.1", "traci_port": port}, n=2)
+        w = world_of(s)
+        state = w.start()
+        assert state.gap_m[1] == pytest.approx(10.0)
+        for _ in range(100):
+            state = w.step({2: 1.0})
+        assert state.speed_mps[1] == pytest.approx(10.0 + 0.1, abs=1e-9)
+        w.close()
+        assert sumo.wait(timeout=30) == 0  # closing the connection ends the remote SUMO
+    finally:
+        if sumo.poll() is None:
+            sumo.kill()
+            sumo.wait()
