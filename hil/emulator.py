@@ -75,8 +75,11 @@ warning) and prints `listening <endpoint>` on stdout. For k = 0 .. run.duration_
 
 1. Collect TX_k from every vehicle: native multipart [header, samples] (radio.iq.native) from the
    DEALER whose routing id is b"node-<id>" (`radio.iq.routing_id`). The routing id and the header's
-   node field must name the same scenario vehicle.
-2. Compute RX_k with `EmulatorCore.step` (positions from `position_at`: constant velocity for now).
+   node field must name the same scenario vehicle. A TX_{k+1} that arrives while the emulator is at
+   k is kept for subframe k+1 (vehicles send it before they have RX_k, which it never depends on, so
+   the emulator never waits a round trip); anything later than k+1 means the vehicle lost lockstep.
+2. Compute RX_k with `EmulatorCore.step` (positions from `position_at`, constant velocity, or from
+   the bridge's state_k when the scenario has a world).
 3. Send RX_k to every vehicle: samples with noise_power_dbm, or IDLE (nobody heard, and also to a
    vehicle that transmitted: it heard nothing) with noise_power_dbm and no samples.
 
@@ -484,6 +487,7 @@ class _EmulatorProcess:
         self._occupancy = None
         self._rows = 0
         self.bridge = None  # sumo_bridge.protocol.BridgePeer: positions from the bridge, not constant velocity
+        self._early: dict = {}  # TX_{k+1} of vehicles one subframe ahead, collected while at k
 
     # -- logging ------------------------------------------------------------------------------------
     @staticmethod
@@ -560,7 +564,7 @@ class _EmulatorProcess:
             self._reject("stale_subframe", f"warning: dropped a stale TX from {sender}: field 'subframe' is "
                                            f"{header.subframe}, the emulator is at {k}")
             return
-        if header.subframe > k:
+        if header.subframe > k + 1:
             raise _Stop(EXIT_LOCKSTEP_LOST, "lockstep_lost",
                         f"{sender} sent subframe {header.subframe} while the emulator is at {k}: it lost lockstep")
         if header.flags & IDLE:
@@ -573,11 +577,20 @@ class _EmulatorProcess:
                                                 f"{header.tx_power_dbm:g}, outside {MIN_TX_POWER_DBM:g}..{MAX_TX_POWER_DBM:g} dBm")
             self._silence(node, pending, got)
             return
+        entry = None if samples is None else (samples, header.tx_power_dbm)
+        if header.subframe == k + 1:
+            # A vehicle one subframe ahead (it sends TX_{k+1} before it has RX_k, which TX_{k+1} never
+            # depends on): kept for the next subframe, so the emulator need not wait a round trip.
+            if node in self._early:
+                self._reject("duplicate", f"rejected TX from {sender}: field 'subframe': a second TX for subframe {k + 1}")
+                return
+            self._early[node] = entry
+            return
         if node not in pending:
             self._reject("duplicate", f"rejected TX from {sender}: field 'subframe': a second TX for subframe {k}")
             return
         pending.discard(node)
-        got[node] = None if samples is None else (samples, header.tx_power_dbm)
+        got[node] = entry
 
     def _bridge_handshake(self) -> None:
         from sumo_bridge.protocol import BridgeEnded, BridgeTimeout, ProtocolError
@@ -610,8 +623,9 @@ class _EmulatorProcess:
     def _collect(self, k: int) -> dict:
         """TX_k of every vehicle (None for silent), waiting at most peer_timeout_s."""
         zmq = self.zmq
-        pending = set(self.ids)
-        got: dict = {}
+        got: dict = self._early
+        self._early = {}
+        pending = set(self.ids) - set(got)
         timeout = self.scenario.run.peer_timeout_s
         if k == 0:
             timeout = max(timeout, STARTUP_TIMEOUT_S)

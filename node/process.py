@@ -235,6 +235,7 @@ def run_node(config: NodeConfig, front, out_dir: Path, bridge=None) -> int:
 
         try:
             last = config.duration_ms - 1
+            pipelined = getattr(front, "pipelined", False)
             if bridge is not None:
                 bridge.handshake(STARTUP_TIMEOUT_S)
                 state = bridge.state(0, STARTUP_TIMEOUT_S)
@@ -246,14 +247,18 @@ def run_node(config: NodeConfig, front, out_dir: Path, bridge=None) -> int:
                 bridge.command(0, node_id, controller_command(config, state, radio.app))
             for k in range(config.duration_ms):
                 # What the vehicle sends never depends on the subframe just received (a one-subframe
-                # processing time, within the MAC's T1 >= 1 ms), so TX_{k+1} is built while the
-                # emulator computes RX_k and goes out the moment RX_k arrives, before RX_k is decoded:
-                # the emulator then computes subframe k+1 while this vehicle decodes k.
+                # processing time, within the MAC's T1 >= 1 ms), so TX_{k+1} is built and, to the
+                # emulator (which keeps it for k+1), sent while the emulator computes RX_k; to a raw
+                # front end it goes the moment RX_k arrives. Either way RX_k is decoded after, while
+                # the emulator computes subframe k+1.
                 built = None
                 if k < last:
                     if bridge is not None:
                         state = bridge.state(k + 1, STARTUP_TIMEOUT_S if k == 0 else timeout_s)
                     built = radio.transmit(k + 1, state)
+                    if pipelined:  # the emulator takes TX_{k+1} while it computes RX_k
+                        send(k + 1, built)
+                        built = None
                 received = front.receive(k, timeout_s)
                 if built is not None:
                     send(k + 1, built)

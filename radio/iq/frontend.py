@@ -92,7 +92,12 @@ def _check_samples(samples: np.ndarray, n: int) -> None:
 
 
 class EmulatorFrontEnd:
-    """The native-format front end: a DEALER connected to the channel emulator's ROUTER."""
+    """The native-format front end: a DEALER connected to the channel emulator's ROUTER.
+
+    `pipelined`: the emulator accepts TX_{k+1} before the node has received RX_k (it keeps it for the
+    next subframe), so a node may run one subframe ahead."""
+
+    pipelined = True
 
     def __init__(
         self,

@@ -293,6 +293,27 @@ def test_process_lockstep_exchange(tmp_path, capsys):
     assert "progress 2" in out and "progress 4" in out and "done 4" in out
 
 
+def test_process_takes_a_vehicle_one_subframe_ahead(tmp_path):
+    """Vehicle 1 sends TX_0 and TX_1 before it reads RX_0 (as vehicles do: TX_{k+1} never depends on
+    RX_k); the emulator keeps TX_1 for subframe 1 and what everyone receives is unchanged."""
+    s = scenario([0, 50], duration_ms=3, shadowing=False)
+    x = noise_like(1)
+    with Emulator(s, tmp_path) as emu, EmulatorFrontEnd(1, emu.address) as n1, EmulatorFrontEnd(2, emu.address) as n2:
+        n1.transmit(0, None, 23.0)
+        n1.transmit(1, x, 23.0)
+        n2.transmit(0, None, 23.0)
+        assert n1.receive(0, RX_TIMEOUT_S).idle and n2.receive(0, RX_TIMEOUT_S).idle
+        n2.transmit(1, None, 23.0)
+        assert n1.receive(1, RX_TIMEOUT_S).idle  # half duplex: it was on air
+        assert n2.receive(1, RX_TIMEOUT_S).samples.shape == (N,)  # it hears vehicle 1's TX_1
+        n1.transmit(2, None, 23.0)
+        n2.transmit(2, None, 23.0)
+        assert n1.receive(2, RX_TIMEOUT_S).idle and n2.receive(2, RX_TIMEOUT_S).idle
+        assert emu.join() == EXIT_OK
+    res = emu.results()
+    assert res["status"] == "completed" and res["rejected_total"] == 0 and res["cost"]["active_links"] == 1
+
+
 def test_process_node_that_stops_ends_the_run_naming_it(tmp_path, capsys):
     s = scenario([0, 50], duration_ms=100, run={"peer_timeout_s": 1.0})
     with Emulator(s, tmp_path) as emu, EmulatorFrontEnd(1, emu.address) as n1, EmulatorFrontEnd(2, emu.address) as n2:
