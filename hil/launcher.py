@@ -139,16 +139,15 @@ def launch(scenario_path: Path, overrides: list[str], scenario: Scenario, run_di
         followers = [int(f) for f in status["followers"]]
         if followers:
             plot_status(run_dir, status["leader"], followers, run_dir / "status.png", scenario.name)
-    (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
-    if metrics["attempts"]:
-        plot_prr_by_distance(metrics, run_dir / "prr_by_distance.png", scenario.name)
-    if (run_dir / "trajectory.csv").exists():
-        plot_trajectory(run_dir / "trajectory.csv", run_dir / "trajectory.png", scenario.name)
     bridge = run_dir / "bridge.json"
     if bridge.exists():
         try:
             metrics["collisions"] = json.loads(bridge.read_text())["collisions"]
         except (ValueError, KeyError):
             metrics["collisions"] = None
-        (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
+    (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
+    if metrics["attempts"]:
+        plot_prr_by_distance(metrics, run_dir / "prr_by_distance.png", scenario.name)
+    if (run_dir / "trajectory.csv").exists():
+        plot_trajectory(run_dir / "trajectory.csv", run_dir / "trajectory.png", scenario.name)
     return RunOutcome(code, message, run_dir, metrics)

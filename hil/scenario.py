@@ -339,7 +339,7 @@ class Scenario:
             control_period_ms=self.world.control_period_ms,
             world_kind=self.world.kind,
             app=self._app_config(vehicle),
-            mac=self.mac if self._app_config(vehicle) is not None or self.traffic_of(vehicle).scheduler == "mac" else None,
+            mac=self.mac,
         )
 
     def _app_config(self, vehicle: VehicleConfig):

@@ -88,7 +88,6 @@ class VehicleApp:
         if self.is_leader:
             self.destination = Destination(config.predictive)
             self.last_timestamp = {f: NO_TIMESTAMP for f in config.platoon[1:]}
-            self.a_des = {}
         else:
             self.source = Source(config.predictive, vehicle_id, seed)
             self._baseline_rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(vehicle_id, 41)))

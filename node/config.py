@@ -1,7 +1,7 @@
 """What one vehicle process is told to do: the launcher derives it from the scenario."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from node.app import AppConfig
 from node.control import GapKeeping
@@ -27,4 +27,4 @@ class NodeConfig:
     world_kind: str = "none"  # what moves the vehicle: none, sumo (lane-bound), kinematics (free 3-D)
     control_period_ms: int = 10  # the bridge takes a command on steps k % period == 0
     app: AppConfig | None = None  # the platoon application (needs a world); None: the traffic generator
-    mac: MacConfig | None = None  # the Mode 4 MAC that schedules the application's packets
+    mac: MacConfig = field(default_factory=MacConfig)  # used when the application or traffic.scheduler needs a MAC

@@ -30,7 +30,7 @@ import numpy as np
 
 from node.config import NodeConfig
 from node.app import VehicleApp, split_frames
-from node.mac import MacConfig, SpsMac, sensing_report
+from node.mac import SpsMac, sensing_report
 from node.traffic import HEADER_BYTES, Packet, PeriodicTraffic, parse_payload, payload_header
 from radio.iq import FrontEndTimeout, IqFormatError
 from radio.numerology import numerology_for_bandwidth
@@ -66,7 +66,7 @@ class VehicleRadio:
         self.app = self.mac = None
         self._waiting: Packet | None = None  # a generator packet the MAC has not granted yet
         if config.app is not None or config.traffic.scheduler == "mac":
-            self.mac = SpsMac(config.mac or MacConfig(), self.pool.n_subchannels, config.seed * 65536 + config.node_id)
+            self.mac = SpsMac(config.mac, self.pool.n_subchannels, config.seed * 65536 + config.node_id)
         if config.app is not None:
             self.app = VehicleApp(config.app, config.node_id, config.seed)
             fmt = pssch.PsschFormat.from_mcs(config.traffic.mcs, self.pool.pssch_n_prb(config.mac.subchannels_per_tx),

@@ -87,6 +87,7 @@ class _BridgeProcess:
         self.collisions: list[dict] = []
         self.early: dict[int, dict] = {}  # step -> {vehicle: acceleration} sent ahead of the bridge
         self.loop_s = 0.0
+        self.t0: float | None = None  # the loop's start, once every peer is ready
         self.world: World | None = None
         self.context = zmq.Context()
         self.pub = self.context.socket(zmq.PUB)
@@ -276,7 +277,7 @@ class _BridgeProcess:
         self.pub.close(linger=5000)  # the last state and `end` must reach the peers before we go
         self.router.close(0)
         self.context.term()
-        if not self.loop_s and hasattr(self, "t0"):
+        if not self.loop_s and self.t0 is not None:
             self.loop_s = time.monotonic() - self.t0
         result = {
             "status": status, "exit_code": code, "message": message, "world": self.spec.kind,

@@ -38,11 +38,6 @@ class SpeedTable:
         slope = (self.values[i + 1] - self.values[i]) / (self.times_s[i + 1] - self.times_s[i])
         return slope if self.values.ndim == 2 else float(slope)
 
-    def speed(self, t_s: float):
-        if self.values.ndim == 1:
-            return float(np.interp(t_s, self.times_s, self.values))
-        return np.array([np.interp(t_s, self.times_s, self.values[:, a]) for a in range(self.values.shape[1])])
-
 
 _PAPER_HIGHWAY = SpeedTable(np.array([0.0, 5.0, 15.0, 20.0, 35.0]), np.array([10.0, 22.2, 22.2, 9.7, 22.2]))
 

@@ -40,6 +40,7 @@ Decoders check everything a peer can get wrong and raise `ProtocolError` naming 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import msgpack
@@ -238,8 +239,6 @@ class BridgePeer:
 
     def _next(self, timeout_s: float) -> dict:
         """The next message from the bridge on either socket; an `error` reply raises ProtocolError."""
-        import time
-
         deadline = time.monotonic() + timeout_s
         while True:
             for sock in (self._dealer, self._sub):  # a rejection first: it explains what follows

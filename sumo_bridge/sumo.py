@@ -130,7 +130,7 @@ class SumoWorld:
         for s in self._sid:
             self._sim.vehicle.setSpeedMode(s, 0)
             self._sim.vehicle.setLaneChangeMode(s, 0)
-            if self._sim is not _libsumo():
+            if not self._getters:  # TraCI
                 # Over TraCI one subscription answer per step beats six round trips per vehicle; in
                 # libsumo direct calls are cheaper than building the subscription maps.
                 self._sim.vehicle.subscribe(s, _READ)
@@ -196,7 +196,7 @@ class SumoWorld:
                 return columns
             results = vehicle.getAllSubscriptionResults()
             return [[results[s][var] for s in self._sid] for var in _READ]
-        except (KeyError, Exception) as exc:
+        except Exception as exc:  # KeyError (TraCI) or SUMO's own, e.g. a vehicle that left
             present = set(vehicle.getIDList())
             gone = [v for v, s in zip(self.ids, self._sid) if s not in present]
             if gone:
@@ -256,12 +256,6 @@ def _message(exc: Exception) -> str:
 
 def _vehicle(sid: str) -> int:
     return int(sid[1:]) if sid.startswith("v") and sid[1:].isdigit() else -1
-
-
-def _libsumo():
-    import libsumo
-
-    return libsumo
 
 
 def _libsumo_getters():
