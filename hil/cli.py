@@ -326,7 +326,8 @@ def node_main(argv: list[str]) -> int:
         if args.frontend == "raw":
             front = RawZmqFrontEnd(args.raw_tx, args.raw_rx, numerology=numerology)
         else:
-            front = EmulatorFrontEnd(config.node_id, args.emulator, numerology=numerology)
+            front = EmulatorFrontEnd(config.node_id, args.emulator, numerology=numerology,
+                                     spin_s=scenario.spin_wait_s())
     except (ValueError, OSError) as error:
         print(f"hil node: {error}", file=sys.stderr)
         return 2
@@ -334,7 +335,8 @@ def node_main(argv: list[str]) -> int:
     if scenario.world.kind != "none":
         from sumo_bridge.protocol import BridgePeer
 
-        bridge = BridgePeer(args.bridge_state, args.bridge_command, f"node-{config.node_id}".encode())
+        bridge = BridgePeer(args.bridge_state, args.bridge_command, f"node-{config.node_id}".encode(),
+                            spin_s=scenario.spin_wait_s())
     return run_node(config, front, args.out, bridge)
 
 

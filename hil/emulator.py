@@ -9,9 +9,10 @@ Two layers (ARCHITECTURE.md, "Functional core, thin shell"):
 
 Channel of one subframe (`EmulatorCore.step`)
 ---------------------------------------------
-Every transmitter i's samples are scaled to its tx_power_dbm (`radio.channel.link.scale_to_power`:
-mean power over the part before the guard symbol; sample amplitudes in sqrt(mW)). Each ordered link
-i -> j (j not transmitting) then reads like a GNU Radio flowgraph:
+Every transmitter i's samples are brought to its tx_power_dbm (`radio.channel.link.power_scale`: mean
+power over the part before the guard symbol; sample amplitudes in sqrt(mW); the factor is folded into
+each link's gain rather than applied to a copy). Each ordered link i -> j (j not transmitting) then
+reads like a GNU Radio flowgraph:
 
     gain (path loss + shadowing) -> fading -> propagation delay -> CFO -> sum over i -> + noise
 
@@ -28,11 +29,12 @@ i -> j (j not transmitting) then reads like a GNU Radio flowgraph:
   `velocities`, else the scenario's velocity_mps), fixed for the run: a simplification (a platoon
   driving at one speed has f_d = 0, a static random channel; Clarke's spectrum, not the double-mobility
   V2V one).
-- Propagation delay (if channel.propagation_delay): |p_i - p_j| / c in fractional samples, one
-  `DelayLine` per ordered link (integer shift plus windowed sinc; the line grows, losing its history
-  once, if a link's delay outgrows it).
+- Propagation delay (if channel.propagation_delay): |p_i - p_j| / c in fractional samples (integer
+  shift plus windowed sinc, `radio.channel.link`).
 - CFO (if channel.cfo): f = (ppm_i - ppm_j) 1e-6 f_c (`cfo_hz`), phase a function of the absolute
   sample index subframe * n_subframe + n, so it runs on continuously across subframes.
+- Delay, CFO, gain and the sum are one pass per link: a `LinkPath` per ordered link (it keeps the
+  delay history, and grows it when a link's delay outgrows it), equal to DelayLine then apply_cfo.
 - Superposition: the links' outputs add, so two transmitters on the same resource collide physically
   and the receiver's decoder (not the emulator) decides what survives.
 - Noise: complex white Gaussian noise of noise_power_dbm(sample rate, radio.noise_figure_db) per
@@ -61,12 +63,11 @@ so for sidelink signals nothing is lost.
 Processing latency (vehicle.processing_latency_ms) is the node's business, not the emulator's.
 
 Cost (benchmarks/bench_emulator.py, one core of the 2-core development machine, 20 MHz): a subframe
-nobody hears costs ~10-35 µs; a receiving vehicle costs ~590 µs for its noise (30,720 complex
-normals) plus ~300-450 µs per link it hears (AWGN with delay and CFO: the 32-tap fractional delay and
-the CFO ramp dominate). 8 vehicles with one on air take ~7 ms per 1 ms subframe, 32 vehicles with four
-on air ~52 ms: lockstep runs are slower than real time at those sizes, which lockstep allows and paced
-mode reports. `scale_to_power` computes its power with a BLAS dot product; run the process with
-OPENBLAS_NUM_THREADS=1, or OpenBLAS's idle worker threads spin on the other core.
+nobody hears costs ~10-35 µs; a receiving vehicle costs ~25 µs for its noise window plus ~130-250 µs
+per link it hears (AWGN with delay and CFO: the 32-tap fractional delay is ~60 µs of the ~85 µs
+`LinkPath` pass, the rest is Python per link and per subframe). 3 vehicles with one on air take
+~0.5 ms per subframe, 8 with one ~1.4 ms, 32 with four ~15 ms: lockstep runs are slower than real time
+at the larger sizes, which lockstep allows and paced mode reports.
 
 The process (`run_emulator`)
 ----------------------------
@@ -81,7 +82,9 @@ warning) and prints `listening <endpoint>` on stdout. For k = 0 .. run.duration_
 2. Compute RX_k with `EmulatorCore.step` (positions from `position_at`, constant velocity, or from
    the bridge's state_k when the scenario has a world).
 3. Send RX_k to every vehicle: samples with noise_power_dbm, or IDLE (nobody heard, and also to a
-   vehicle that transmitted: it heard nothing) with noise_power_dbm and no samples.
+   vehicle that transmitted: it heard nothing) with noise_power_dbm and no samples. In lockstep each
+   RX_k goes out the moment it is computed (`EmulatorCore.receptions`), so the first receivers decode
+   while the emulator computes the rest; paced mode holds them all until the deadline.
 
 Rules:
 - A malformed message (decode raises IqFormatError; a TX flagged IDLE; a tx_power_dbm outside
@@ -101,6 +104,8 @@ Rules:
   replies are held until t0 + (k + 1) ms (time.monotonic). A subframe whose replies are ready after
   that deadline is sent at once and counted late; the count and the worst lateness are reported, and
   later deadlines do not move (lateness is never absorbed). Lockstep mode never waits on the clock.
+- Waiting for TX (and for the bridge's state) spins for up to Scenario.spin_wait_s() before it blocks
+  (run.wait; `radio.iq.spin_until_readable` says why).
 - SIGINT (Ctrl-C) or SIGTERM in the main thread, or a set `stop_event`: stop at the next subframe
   boundary (or while waiting for TX), write the results, close the socket with linger 0.
 
@@ -133,22 +138,21 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from numba import njit
 
 from hil.scenario import Scenario, ScenarioError, VehicleConfig, load
 from radio.channel.fading import FadingChannel, doppler_hz
 from radio.channel.link import (
-    DelayLine,
+    LinkPath,
     amplitude_gain,
-    apply_cfo,
     cfo_hz,
     dbm_to_mw,
     noise_power_dbm,
+    power_scale,
     propagation_delay_samples,
-    scale_to_power,
 )
 from radio.channel.pathloss import get_path_loss_model
 from radio.channel.shadowing import ShadowingField
+from radio.iq.frontend import spin_until_readable
 from radio.numerology import numerology_for_bandwidth
 
 __all__ = [
@@ -191,7 +195,6 @@ FADING_STREAM = 0x46414445
 NOISE_BANK_SAMPLES = 1 << 22  # 32 MB of complex64 noise, drawn once per run
 # Slice of a blocking wait, so a stop request is seen within it.
 _POLL_SLICE_S = 0.05
-_MIN_DELAY_LINE = 64
 
 
 def position_at(vehicle: VehicleConfig, subframe: int) -> np.ndarray:
@@ -218,13 +221,6 @@ class Reception:
     heard: tuple[int, ...] = ()
 
 
-@njit(cache=True, fastmath=True)
-def _accumulate(acc_v, y_v, gain):
-    # acc += gain * y on interleaved float32 views: one pass, no temporary.
-    for q in range(acc_v.size):
-        acc_v[q] += gain * y_v[q]
-
-
 class EmulatorCore:
     """Per-link channel (path loss, shadowing, fading, delay, CFO), superposition and noise of one subframe.
 
@@ -249,7 +245,7 @@ class EmulatorCore:
         self._noise_mw = float(dbm_to_mw(self.noise_power_dbm))
         self._skip_mw = self._noise_mw * 10.0 ** (-SKIP_BELOW_NOISE_DB / 10.0)
         self._noise_scale = np.float32(math.sqrt(self._noise_mw / 2.0))
-        self._noise_bank: np.ndarray | None = None  # drawn on first use: an all-idle run never pays for it
+        self._noise_bank: np.ndarray | None = None  # drawn by prepare(), or on first use
         ch = scenario.channel
         self.path_loss = get_path_loss_model(ch.path_loss)
         self.shadowing = (
@@ -259,7 +255,7 @@ class EmulatorCore:
         self._ppm = np.array([v.cfo_ppm for v in scenario.vehicles], float)
         self._start_velocities: np.ndarray | None = None
         self._fading: dict[tuple[int, int], FadingChannel] = {}
-        self._delay: dict[tuple[int, int], DelayLine] = {}
+        self._paths: dict[tuple[int, int], LinkPath] = {}
         self.last_active_links = 0
         self.last_transmitters = 0
 
@@ -276,8 +272,8 @@ class EmulatorCore:
             raise ValueError(f"{what} must be finite")
         return arr
 
-    def _on_air(self, transmissions) -> list[tuple[int, np.ndarray | None, float]]:
-        """(vehicle index, scaled samples or None if all zero, tx power) of each transmitter, scenario order."""
+    def _on_air(self, transmissions) -> list[tuple[int, np.ndarray | None, float, float]]:
+        """(vehicle index, samples or None if all zero, tx power, amplitude scale to that power) per transmitter, scenario order."""
         if not isinstance(transmissions, dict):
             raise ValueError(f"transmissions must be a dict node id -> (samples, tx_power_dbm), got {type(transmissions).__name__}")
         out = []
@@ -298,19 +294,25 @@ class EmulatorCore:
                 raise ValueError(f"transmissions[{node}]: a subframe has {self.n_samples} samples, got shape {x.shape}")
             if not np.issubdtype(x.dtype, np.complexfloating):
                 raise ValueError(f"transmissions[{node}]: samples must be complex, got dtype {x.dtype}")
+            x = np.ascontiguousarray(x, np.complex64)
             try:
-                scaled = scale_to_power(x, power, self.numerology)
-            except ValueError:
-                scaled = None  # all zeros before the guard symbol: on air (half duplex) but radiating nothing
-            out.append((self.index[node], scaled, power))
+                scale = power_scale(x, power, self.numerology)
+            except ValueError:  # all zeros before the guard symbol: on air (half duplex) but radiating nothing
+                x, scale = None, 0.0
+            out.append((self.index[node], x, power, scale))
         out.sort(key=lambda t: t[0])
         return out
 
-    def _noise(self, node: int, subframe: int) -> np.ndarray:
-        """This receiver's noise for this subframe: a window of the bank, scaled (see module docstring)."""
+    def prepare(self) -> None:
+        """Draw the noise bank now (~150 ms) rather than in the first subframe anyone hears (the process does
+        this while the vehicles start, so the subframe clock never pays for it)."""
         if self._noise_bank is None:
             rng = np.random.default_rng(np.random.SeedSequence((self.seed, NOISE_STREAM)))
             self._noise_bank = rng.standard_normal(2 * NOISE_BANK_SAMPLES, dtype=np.float32).view(np.complex64)
+
+    def _noise(self, node: int, subframe: int) -> np.ndarray:
+        """This receiver's noise for this subframe: a window of the bank, scaled (see module docstring)."""
+        self.prepare()
         h = _mix64((self.seed * 0x9E3779B97F4A7C15 + node * 0xBF58476D1CE4E5B9 + subframe) & _MASK64)
         offset = h % (NOISE_BANK_SAMPLES - self.n_samples)
         window = self._noise_bank[offset:offset + self.n_samples]
@@ -336,13 +338,12 @@ class EmulatorCore:
             self._fading[(i, j)] = ch
         return ch
 
-    def _delay_line(self, i: int, j: int, delay: float) -> DelayLine:
-        line = self._delay.get((i, j))
-        if line is None or delay > line.max_delay_samples:
-            size = max(_MIN_DELAY_LINE, 1 << math.ceil(math.log2(2.0 * delay + 1.0)))
-            line = DelayLine(size)
-            self._delay[(i, j)] = line
-        return line
+    def _link_path(self, i: int, j: int) -> LinkPath:
+        path = self._paths.get((i, j))
+        if path is None:
+            f = cfo_hz(self._ppm[i], self._ppm[j], self.carrier_hz) if self.scenario.channel.cfo else 0.0
+            path = self._paths[(i, j)] = LinkPath(f, self.sample_rate_hz)
+        return path
 
     # -- one subframe -------------------------------------------------------------------------------
     def step(self, subframe: int, transmissions: dict, positions, velocities=None) -> dict[int, Reception]:
@@ -350,6 +351,15 @@ class EmulatorCore:
 
         positions (and velocities, used only by the first call, for the fading Doppler) are (N, 3) in
         metres (m/s), rows in scenario vehicle order. Vehicles missing from `transmissions` are silent.
+        """
+        return dict(self.receptions(subframe, transmissions, positions, velocities))
+
+    def receptions(self, subframe: int, transmissions: dict, positions, velocities=None):
+        """`step` as a generator of (node id, Reception), each receiver's as soon as it is computed.
+
+        The process sends each RX_k the moment it is ready, so the first receivers decode while the
+        emulator computes the others. Inputs are checked before the first item; the per-subframe
+        counters (last_active_links) are complete once the generator is exhausted.
         """
         if isinstance(subframe, bool) or not isinstance(subframe, (int, np.integer)) or subframe < 0:
             raise ValueError(f"subframe must be an integer >= 0, got {subframe!r}")
@@ -364,56 +374,60 @@ class EmulatorCore:
         self.last_transmitters = len(on_air)
         self.last_active_links = 0
         n = len(self.ids)
-        transmitting = {i for i, _, _ in on_air}
+        transmitting = {t[0] for t in on_air}
         receivers = [j for j in range(n) if j not in transmitting]
-        out: dict[int, Reception] = {}
-        for i in transmitting:
-            out[self.ids[i]] = Reception(None, idle=False, half_duplex=True, noise_power_dbm=self.noise_power_dbm)
-        radiating = [(i, x, p) for i, x, p in on_air if x is not None]
+        idle = Reception(None, idle=True, half_duplex=False, noise_power_dbm=self.noise_power_dbm)
+        half_duplex = Reception(None, idle=False, half_duplex=True, noise_power_dbm=self.noise_power_dbm)
+        radiating = [t for t in on_air if t[1] is not None]
         if not radiating or not receivers:
-            for j in receivers:
-                out[self.ids[j]] = Reception(None, idle=True, half_duplex=False, noise_power_dbm=self.noise_power_dbm)
-            return out
+            return self._answers(subframe, transmitting, receivers, idle, half_duplex)
 
-        tx = np.array([i for i, _, _ in radiating])
+        tx = np.array([t[0] for t in radiating])
         rx = np.array(receivers)
         loss_db = np.asarray(self.path_loss.loss_between_db(pos[tx][:, None, :], pos[rx][None, :, :], self.carrier_hz))
         if self.shadowing is not None:
-            pairs = np.stack(np.meshgrid(tx, rx, indexing="ij"), axis=-1).reshape(-1, 2)
+            pairs = np.column_stack((np.repeat(tx, rx.size), np.tile(rx, tx.size)))  # (T*R, 2), row-major
             loss_db = loss_db + self.shadowing.update(pos, pairs).reshape(loss_db.shape)
-        power_db = np.array([p for _, _, p in radiating])[:, None] - loss_db  # (T, R) mean received dBm
-        power_mw = dbm_to_mw(power_db)
-
-        start = subframe * self.n_samples
+        power_mw = dbm_to_mw(np.array([t[2] for t in radiating])[:, None] - loss_db)  # (T, R) mean received
+        # Per link (T, R): amplitude from the samples' own level to the received level, and delay in samples.
+        gain = np.array([t[3] for t in radiating])[:, None] * amplitude_gain(-loss_db)
         ch = self.scenario.channel
+        if ch.propagation_delay:
+            distance = np.linalg.norm(pos[tx][:, None, :] - pos[rx][None, :, :], axis=-1)
+            delay = propagation_delay_samples(distance, self.sample_rate_hz)
+        else:
+            delay = np.zeros(gain.shape)
+
+        return self._answers(subframe, transmitting, receivers, idle, half_duplex, (radiating, power_mw, gain, delay))
+
+    def _answers(self, subframe, transmitting, receivers, idle, half_duplex, links=None):
+        """The generator behind `receptions`: half duplex first, then each receiver (all idle if links is None)."""
+        for i in transmitting:
+            yield self.ids[i], half_duplex
+        if links is None:
+            for j in receivers:
+                yield self.ids[j], idle
+            return
+        radiating, power_mw, gain, delay = links
+        ch = self.scenario.channel
+        start = subframe * self.n_samples
         for c, j in enumerate(receivers):
             order = np.argsort(power_mw[:, c], kind="stable")
             skipped = np.cumsum(power_mw[order, c]) <= self._skip_mw
             keep = np.sort(order[~skipped])  # scenario order: a fixed summation order
             if keep.size == 0:
-                out[self.ids[j]] = Reception(None, idle=True, half_duplex=False, noise_power_dbm=self.noise_power_dbm)
+                yield self.ids[j], idle
                 continue
             acc = self._noise(self.ids[j], subframe)
-            acc_v = acc.view(np.float32)
             for t in keep:
-                i, x, _ = radiating[t]
-                y = x
+                i, x = radiating[t][0], radiating[t][1]
                 if ch.fading != "none":
-                    y = self._fading_channel(i, j).apply(y, start)
-                if ch.propagation_delay:
-                    delay = propagation_delay_samples(float(np.linalg.norm(pos[i] - pos[j])), self.sample_rate_hz)
-                    y = self._delay_line(i, j, delay).apply(y, delay, start)
-                if ch.cfo:
-                    f = cfo_hz(self._ppm[i], self._ppm[j], self.carrier_hz)
-                    if f != 0.0:
-                        y = apply_cfo(y, f, self.sample_rate_hz, start)
-                _accumulate(acc_v, np.ascontiguousarray(y, np.complex64).view(np.float32),
-                            np.float32(amplitude_gain(-loss_db[t, c])))
+                    x = self._fading_channel(i, j).apply(x, start)
+                self._link_path(i, j).add_to(acc, x, float(delay[t, c]), start, float(gain[t, c]))
             self.last_active_links += keep.size
             heard = tuple(self.ids[radiating[t][0]] for t in keep)
-            out[self.ids[j]] = Reception(acc, idle=False, half_duplex=False,
+            yield self.ids[j], Reception(acc, idle=False, half_duplex=False,
                                          noise_power_dbm=self.noise_power_dbm, heard=heard)
-        return out
 
 
 _MASK64 = (1 << 64) - 1
@@ -465,6 +479,8 @@ class _EmulatorProcess:
         self.signal_code: int | None = None
         self.ids = core.ids
         self.by_routing_id = {f"node-{node}".encode(): node for node in self.ids}
+        self.routing_ids = {node: rid for rid, node in self.by_routing_id.items()}
+        self.spin_s = scenario.spin_wait_s()
         self.rejected: dict[str, int] = {}
         self.send_failures = 0
         self.completed = 0
@@ -636,6 +652,8 @@ class _EmulatorProcess:
             try:
                 frames = self.socket.recv_multipart(zmq.NOBLOCK, copy=False)
             except zmq.Again:
+                if spin_until_readable(self.socket, self.spin_s):
+                    continue
                 left = deadline - time.monotonic()
                 if left <= 0:
                     self.missing = sorted(pending)
@@ -647,23 +665,32 @@ class _EmulatorProcess:
             self._handle(frames, k, pending, got)
         return got
 
-    def _send(self, k: int, receptions: dict[int, Reception]) -> None:
+    def _send(self, k: int, node: int, reception: Reception) -> None:
         from radio.iq.native import IDLE, IqHeader, encode
 
         zmq = self.zmq
-        for node in self.ids:
-            r = receptions[node]
-            header = IqHeader(
-                node=node, subframe=k, flags=0 if r.samples is not None else IDLE,
-                sample_rate_hz=self.core.sample_rate_hz, center_frequency_hz=self.core.carrier_hz,
-                tx_power_dbm=0.0, noise_power_dbm=r.noise_power_dbm,
-            )
-            frames = encode(header, r.samples)
-            try:
-                self.socket.send_multipart([f"node-{node}".encode(), *frames], zmq.NOBLOCK, copy=False)
-            except zmq.ZMQError as exc:  # EHOSTUNREACH (gone) or EAGAIN (not reading): its TX_{k+1} will time out
-                self.send_failures += 1
-                self._log(f"could not send RX for subframe {k} to node {node}: {exc}")
+        header = IqHeader(
+            node=node, subframe=k, flags=0 if reception.samples is not None else IDLE,
+            sample_rate_hz=self.core.sample_rate_hz, center_frequency_hz=self.core.carrier_hz,
+            tx_power_dbm=0.0, noise_power_dbm=reception.noise_power_dbm,
+        )
+        frames = encode(header, reception.samples)
+        try:
+            # Zero-copy: every reception's samples are a fresh array that nothing writes to again.
+            self.socket.send_multipart([self.routing_ids[node], *frames], zmq.NOBLOCK, copy=False)
+        except zmq.ZMQError as exc:  # EHOSTUNREACH (gone) or EAGAIN (not reading): its TX_{k+1} will time out
+            self.send_failures += 1
+            self._log(f"could not send RX for subframe {k} to node {node}: {exc}")
+
+    def _count_cost(self, cost_us: float) -> None:
+        self.step_us.append(cost_us)
+        if self.core.last_active_links:
+            self.busy_us += cost_us
+            self.busy_count += 1
+            self.links += self.core.last_active_links
+        else:
+            self.idle_us += cost_us
+            self.idle_count += 1
 
     def _write_occupancy(self, k: int, transmitters: list[int]) -> None:
         self._occupancy.writerow([k, " ".join(str(t) for t in transmitters), len(transmitters)])
@@ -682,6 +709,7 @@ class _EmulatorProcess:
         paced = run.mode == "paced"
         velocities = np.array([v.velocity_mps for v in self.scenario.vehicles], float)
         start_positions = np.array([v.position_m for v in self.scenario.vehicles], float)
+        self.core.prepare()  # while the vehicles start up
         if self.bridge is not None:
             self._bridge_handshake()
         for k in range(run.duration_ms):
@@ -696,21 +724,14 @@ class _EmulatorProcess:
                 positions = start_positions + velocities * (k * 1e-3)  # position_at, vectorised
             else:
                 positions, velocities = self._bridge_state(k)
-            t_start = time.perf_counter()
-            receptions = self.core.step(k, transmissions, positions, velocities)
-            cost = (time.perf_counter() - t_start) * 1e6
-            self.step_us.append(cost)
-            if self.core.last_active_links:
-                self.busy_us += cost
-                self.busy_count += 1
-                self.links += self.core.last_active_links
-            else:
-                self.idle_us += cost
-                self.idle_count += 1
             if transmissions:
                 self.on_air_subframes += 1
                 self._write_occupancy(k, sorted(transmissions))
+            t_start = time.perf_counter()
+            answers = self.core.receptions(k, transmissions, positions, velocities)
             if paced:
+                ready = list(answers)
+                cost = time.perf_counter() - t_start
                 due = self.t0 + (k + 1) * 1e-3
                 now = time.monotonic()
                 if now > due:
@@ -718,7 +739,19 @@ class _EmulatorProcess:
                     self.worst_late_s = max(self.worst_late_s, now - due)
                 else:
                     time.sleep(due - now)
-            self._send(k, receptions)
+                for node, reception in ready:
+                    self._send(k, node, reception)
+            else:
+                # Each RX_k goes out as soon as it is computed: its vehicle decodes while the rest are computed.
+                cost = time.perf_counter() - t_start
+                while True:
+                    t_start = time.perf_counter()
+                    answer = next(answers, None)
+                    cost += time.perf_counter() - t_start
+                    if answer is None:
+                        break
+                    self._send(k, *answer)
+            self._count_cost(cost * 1e6)
             self.completed = k + 1
             if self.completed % run.progress_every_ms == 0:
                 print(f"progress {self.completed}", flush=True)
@@ -793,7 +826,7 @@ def run_emulator(scenario: Scenario, address: str = DEFAULT_ADDRESS, out_dir: st
     if bridge is not None:
         from sumo_bridge.protocol import BridgePeer
 
-        proc.bridge = BridgePeer(*bridge, b"emulator")
+        proc.bridge = BridgePeer(*bridge, b"emulator", spin_s=scenario.spin_wait_s())
 
     previous = {}
     if threading.current_thread() is threading.main_thread():

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import tomllib
 import typing
 from dataclasses import dataclass, field
@@ -16,6 +17,10 @@ from pathlib import Path
 from node.mac import MacConfig
 from node.predictive import PredictiveConfig
 from node.traffic import TrafficConfig
+
+# A spinning wait (run.wait) polls for up to this long before it blocks: longer than a lockstep
+# subframe's usual reply time with traffic (~2 ms), short enough that a stalled peer costs little CPU.
+SPIN_WAIT_S = 0.002
 
 
 class ScenarioError(ValueError):
@@ -31,10 +36,14 @@ class RunConfig:
     mode: str = "lockstep"  # lockstep: as fast as the processes go; paced: against the wall clock
     peer_timeout_s: float = 10.0  # a process silent this long ends the run
     progress_every_ms: int = 100
+    # How the processes wait for each other: spin (poll + sched_yield for up to SPIN_WAIT_S, then block),
+    # block, or auto = spin when the testbed has at most 2 processes per CPU (`spin_wait_s`).
+    wait: str = "auto"
 
     def _validate(self, at: str) -> None:
         _require(self.duration_ms >= 1, f"{at}.duration_ms", "must be at least 1")
         _require(self.mode in ("lockstep", "paced"), f"{at}.mode", "must be 'lockstep' or 'paced'")
+        _require(self.wait in ("auto", "spin", "block"), f"{at}.wait", "must be 'auto', 'spin' or 'block'")
         _require(self.peer_timeout_s > 0, f"{at}.peer_timeout_s", "must be positive")
         _require(self.progress_every_ms >= 1, f"{at}.progress_every_ms", "must be at least 1")
 
@@ -311,6 +320,19 @@ class Scenario:
                          length_m=world.length_m, lanes_per_direction=world.lanes_per_direction,
                          two_way=world.two_way, net_file=world.net_file, route_file=world.route_file,
                          sumocfg_file=world.sumocfg_file)
+
+    def spin_wait_s(self) -> float:
+        """How long a process spins (radio.iq.spin_until_readable) before it blocks: run.wait resolved.
+
+        auto spins when the testbed (emulator, vehicles, bridge) has at most 2 processes per CPU: then
+        spinning keeps the CPUs warm (3 vehicles, 10 ms traffic: RTF ~1.05 -> ~0.9 on the 2-core VM);
+        with more, the spinners take CPU from the processes that have work (8 vehicles: 5.3 -> 5.8).
+        """
+        wait = self.run.wait
+        if wait == "auto":
+            processes = len(self.vehicles) + 1 + (self.world.kind != "none")
+            wait = "spin" if processes <= 2 * len(os.sched_getaffinity(0)) else "block"
+        return SPIN_WAIT_S if wait == "spin" else 0.0
 
     def traffic_of(self, vehicle: VehicleConfig) -> TrafficConfig:
         return vehicle.traffic or self.traffic

@@ -46,6 +46,8 @@ from dataclasses import dataclass
 import msgpack
 import numpy as np
 
+from radio.iq.frontend import spin_until_readable
+
 VERSION = 1
 _I4 = np.dtype("<i4")
 _F8 = np.dtype("<f8")
@@ -218,11 +220,12 @@ class BridgePeer:
     """A peer's end of the bridge protocol (a vehicle process, the emulator): SUB for states, DEALER
     for ready/commands. Connects (never binds), so it may start before or after the bridge."""
 
-    def __init__(self, state_address: str, command_address: str, routing_id: bytes):
+    def __init__(self, state_address: str, command_address: str, routing_id: bytes, spin_s: float = 0.0):
         import zmq
 
         self._zmq = zmq
         self.routing_id = routing_id
+        self.spin_s = spin_s  # radio.iq.spin_until_readable before each blocking wait
         self._context = zmq.Context()
         self._sub = self._context.socket(zmq.SUB)
         self._sub.setsockopt(zmq.LINGER, 0)
@@ -253,6 +256,8 @@ class BridgePeer:
                 if message["type"] == "end":
                     raise BridgeEnded(f"the bridge ended the run at step {message.get('k')}: {message.get('reason')}")
                 return message
+            if spin_until_readable(self._poller, self.spin_s):
+                continue
             left = deadline - time.monotonic()
             if left <= 0:
                 raise BridgeTimeout(f"no message from the bridge within {timeout_s:g} s")

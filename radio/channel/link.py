@@ -54,6 +54,7 @@ __all__ = [
     "fractional_delay_taps",
     "fractional_delay",
     "DelayLine",
+    "LinkPath",
     "cfo_hz",
     "apply_cfo",
     "received_power_dbm",
@@ -63,6 +64,7 @@ __all__ = [
     "amplitude_gain",
     "transmitted_samples",
     "mean_power_dbm",
+    "power_scale",
     "scale_to_power",
 ]
 
@@ -73,6 +75,10 @@ FRACTIONAL_DELAY_KAISER_BETA = 10.0
 _FD_CENTRE = FRACTIONAL_DELAY_TAPS // 2 - 1
 # Block size of the CFO ramp factorisation exp(j w (bB + m)) = exp(j w bB) exp(j w m).
 _CFO_BLOCK = 256
+# Output block of the FIR kernels, in samples: a block and the inputs it reads stay in L1 across the taps.
+_FIR_BLOCK = 1024
+_UNIT_TAP = np.ones(1, np.float32)
+_MIN_LINK_HISTORY = 64
 
 
 def _as_iq(x, what: str = "x") -> np.ndarray:
@@ -144,29 +150,82 @@ def fractional_delay_taps(mu: float) -> np.ndarray:
     return out
 
 
-@njit(cache=True, fastmath=True)
-def _fir(buf_v, taps, base, out_v):
-    # out[n] = sum_k taps[k] buf[base + n - k] on complex samples stored as interleaved float32 (re, im):
-    # the real taps act on both halves alike, so each tap is one contiguous axpy over slices, which LLVM
-    # vectorises; outputs go in blocks of 1024 samples so a block and its inputs stay in L1 across taps.
-    # Indices outside buf read as zero.
-    n2 = out_v.size
+@njit(cache=True, fastmath=True, nogil=True)
+def _fir_block(dst, buf_v, taps, base, c0):
+    # dst[q] = sum_k taps[k] buf[base - k + (c0 + q) / 2] on complex samples stored as interleaved float32
+    # (re, im), dst covering output floats c0 .. c0 + dst.size; the real taps act on both halves alike.
+    # Away from the buffer's ends the taps go eight at a time, so each output is loaded and stored once
+    # per eight taps rather than once per tap (the loop is load/store-bound); near the ends each tap is
+    # one clipped axpy, reading indices outside buf as zero.
+    w = dst.size
     m2 = buf_v.size
-    block = 2048
-    for c0 in range(0, n2, block):
-        c1 = min(n2, c0 + block)
-        out_v[c0:c1] = 0.0
-        for k in range(taps.size):
-            h = taps[k]
-            shift = 2 * (base - k)
-            lo = max(c0, -shift)
-            hi = min(c1, m2 - shift)
-            if hi <= lo:
-                continue
-            dst = out_v[lo:hi]
-            src = buf_v[lo + shift:hi + shift]
-            for q in range(hi - lo):
-                dst[q] += h * src[q]
+    nt = taps.size
+    dst[:] = 0.0
+    k0 = 0
+    if nt % 8 == 0 and c0 + 2 * (base - (nt - 1)) >= 0 and c0 + w + 2 * base <= m2:
+        k0 = nt
+        for k in range(0, nt, 8):
+            s = c0 + 2 * (base - k)
+            h0 = taps[k]; h1 = taps[k + 1]; h2 = taps[k + 2]; h3 = taps[k + 3]
+            h4 = taps[k + 4]; h5 = taps[k + 5]; h6 = taps[k + 6]; h7 = taps[k + 7]
+            s0 = buf_v[s:s + w]; s1 = buf_v[s - 2:s - 2 + w]; s2 = buf_v[s - 4:s - 4 + w]
+            s3 = buf_v[s - 6:s - 6 + w]; s4 = buf_v[s - 8:s - 8 + w]; s5 = buf_v[s - 10:s - 10 + w]
+            s6 = buf_v[s - 12:s - 12 + w]; s7 = buf_v[s - 14:s - 14 + w]
+            for q in range(w):
+                dst[q] += (h0 * s0[q] + h1 * s1[q] + h2 * s2[q] + h3 * s3[q]
+                           + h4 * s4[q] + h5 * s5[q] + h6 * s6[q] + h7 * s7[q])
+    for k in range(k0, nt):
+        h = taps[k]
+        shift = 2 * (base - k)
+        lo = max(c0, -shift)
+        hi = min(c0 + w, m2 - shift)
+        if hi <= lo:
+            continue
+        d = dst[lo - c0:hi - c0]
+        src = buf_v[lo + shift:hi + shift]
+        for q in range(hi - lo):
+            d[q] += h * src[q]
+
+
+@njit(cache=True, fastmath=True, nogil=True)
+def _fir(buf_v, taps, base, out_v):
+    # out[n] = sum_k taps[k] buf[base + n - k], in blocks of _FIR_BLOCK samples so a block and its
+    # inputs stay in L1 across the taps.
+    for c0 in range(0, out_v.size, 2 * _FIR_BLOCK):
+        _fir_block(out_v[c0:min(out_v.size, c0 + 2 * _FIR_BLOCK)], buf_v, taps, base, c0)
+
+
+@njit(cache=True, fastmath=True, nogil=True)
+def _fir_rotate_add(acc_v, buf_v, taps, base, gain, cycle0, r, fine_v):
+    # acc[n] += gain exp(j 2 pi (cycle0 + r n)) sum_k taps[k] buf[base + n - k]: the FIR of `_fir`, the
+    # CFO ramp of `apply_cfo` (block b's phase exp(j 2 pi (cycle0 + r b B)) in float64 times the fine table
+    # fine[m] = exp(j 2 pi r m), B = _FIR_BLOCK) and the sum, in one pass over each block.
+    n2 = acc_v.size
+    tmp = np.empty(2 * _FIR_BLOCK, np.float32)
+    b = 0
+    for c0 in range(0, n2, 2 * _FIR_BLOCK):
+        w = min(n2, c0 + 2 * _FIR_BLOCK) - c0
+        y = tmp[:w]
+        _fir_block(y, buf_v, taps, base, c0)
+        a = acc_v[c0:c0 + w]
+        if r == 0.0:
+            g = np.float32(gain)
+            for q in range(w):
+                a[q] += g * y[q]
+        else:
+            phase = 2.0 * math.pi * ((cycle0 + r * (b * _FIR_BLOCK)) % 1.0)
+            cr = np.float32(gain * math.cos(phase))
+            ci = np.float32(gain * math.sin(phase))
+            for q in range(w // 2):
+                fr = fine_v[2 * q]
+                fi = fine_v[2 * q + 1]
+                pr = cr * fr - ci * fi
+                pi = cr * fi + ci * fr
+                yr = y[2 * q]
+                yi = y[2 * q + 1]
+                a[2 * q] += pr * yr - pi * yi
+                a[2 * q + 1] += pr * yi + pi * yr
+        b += 1
 
 
 def _delay(buf: np.ndarray, n_hist: int, n_out: int, delay: float) -> np.ndarray:
@@ -245,6 +304,66 @@ class DelayLine:
         self._history = buf[buf.size - self._hist_len:].copy()
         self._next_sample = start + arr.size
         return out
+
+
+class LinkPath:
+    """One ordered link's propagation delay and CFO, added straight into a receiver's sum: the emulator's inner loop.
+
+    `add_to(acc, x, delay_samples, start_sample, gain)` does acc += gain * apply_cfo(DelayLine.apply(x,
+    delay_samples, start_sample), cfo_hz, sample_rate_hz, start_sample) in one pass (`_fir_rotate_add`),
+    equal to that composition to float32 rounding but without its intermediate arrays. History is kept
+    as in `DelayLine` (a call continuing the previous one, start_sample == previous start + length, uses
+    it; any other call starts from silence). There is no delay limit: a delay longer than the kept
+    history grows it, keeping what it holds (samples older than that were already dropped and count as
+    zeros, which they are unless the link's delay more than doubled in one subframe).
+    """
+
+    def __init__(self, cfo_hz: float, sample_rate_hz: float) -> None:
+        f = real(cfo_hz, "cfo_hz")
+        fs = real(sample_rate_hz, "sample_rate_hz", above=0)
+        self.cfo_hz = f
+        self._r = f / fs  # cycles per sample
+        self._fine = np.exp(2j * np.pi * (self._r * np.arange(_FIR_BLOCK))).astype(np.complex64)
+        self._hist_len = 0
+        self._buf = np.zeros(0, np.complex64)  # history (oldest first), then this call's input
+        self._next_sample: int | None = None
+        self._grow(_MIN_LINK_HISTORY)
+
+    def _grow(self, hist_len: int) -> None:
+        old = self._buf[:self._hist_len]
+        self._hist_len = hist_len
+        self._buf = np.zeros(hist_len, np.complex64)
+        self._buf[hist_len - old.size:] = old
+
+    def add_to(self, acc: np.ndarray, x, delay_samples: float, start_sample: int, gain: float) -> None:
+        """acc (complex64, the length of x) += gain * CFO(x delayed by delay_samples), x starting at start_sample."""
+        arr = _as_iq(x)
+        if not (isinstance(acc, np.ndarray) and acc.dtype == np.complex64 and acc.shape == arr.shape
+                and acc.flags.c_contiguous):
+            raise ValueError(f"acc must be a contiguous complex64 array of shape {arr.shape}")
+        d = _check_delay(delay_samples)
+        g = real(gain, "gain")
+        start = _sample_index(start_sample, "start_sample")
+        if self._next_sample != start:
+            self._buf[:self._hist_len] = 0
+        need = math.floor(d) + FRACTIONAL_DELAY_TAPS
+        if need > self._hist_len:
+            self._grow(1 << math.ceil(math.log2(2 * need)))  # slack: a slowly growing delay keeps its history
+        h, n = self._hist_len, arr.size
+        if self._buf.size != h + n:
+            self._buf = np.concatenate([self._buf[:h], np.empty(n, np.complex64)])
+        self._buf[h:] = arr
+        i_delay = math.floor(d)
+        mu = d - i_delay
+        if mu == 0.0:
+            taps, base = _UNIT_TAP, h - i_delay
+        else:
+            taps, base = fractional_delay_taps(mu).astype(np.float32), h - i_delay + _FD_CENTRE
+        cycle0 = math.fmod(self._r * float(start), 1.0)
+        _fir_rotate_add(acc.view(np.float32), self._buf.view(np.float32), taps, base, g, cycle0, self._r,
+                        self._fine.view(np.float32))
+        self._buf[:h] = self._buf[n:]  # numpy copies overlapping slices correctly
+        self._next_sample = start + n
 
 
 def cfo_hz(ppm_tx: float, ppm_rx: float, fc_hz: float) -> float:
@@ -329,21 +448,33 @@ def _active(x, numerology: Numerology | None) -> tuple[np.ndarray, int]:
     return arr, n
 
 
+@njit(cache=True, fastmath=True, nogil=True)
+def _sum_squares(v):
+    # sum v[q]^2 of float32 values, accumulated in float64.
+    total = 0.0
+    for q in range(v.size):
+        total += np.float64(v[q]) * v[q]
+    return total
+
+
 def mean_power_dbm(x, numerology: Numerology | None = NUMEROLOGY_20MHZ) -> float:
     """Mean |x|^2 in dBm over the transmitted part of a subframe (before the guard symbol; all if numerology=None)."""
     arr, n = _active(x, numerology)
     if n == 0:
         raise ValueError("x has no samples")
-    v = arr[:n].view(np.float32).astype(np.float64)
-    p = float(np.dot(v, v)) / n
+    p = _sum_squares(arr[:n].view(np.float32)) / n
     if p <= 0:
         raise ValueError("x is all zeros: its power is -inf dBm")
     return 10.0 * math.log10(p)
 
 
+def power_scale(x, power_dbm: float, numerology: Numerology | None = NUMEROLOGY_20MHZ) -> float:
+    """The amplitude factor that brings x's mean power over the transmitted part (before the guard symbol) to power_dbm."""
+    p = real(power_dbm, "power_dbm")
+    return 10.0 ** ((p - mean_power_dbm(x, numerology)) / 20.0)
+
+
 def scale_to_power(x, power_dbm: float, numerology: Numerology | None = NUMEROLOGY_20MHZ) -> np.ndarray:
     """x (complex64) scaled so its mean power over the transmitted part (before the guard symbol) is power_dbm."""
-    p = real(power_dbm, "power_dbm")
-    arr, n = _active(x, numerology)
-    current = mean_power_dbm(arr, numerology)
-    return arr * np.float32(10.0 ** ((p - current) / 20.0))
+    arr = _as_iq(x)
+    return arr * np.float32(power_scale(arr, power_dbm, numerology))

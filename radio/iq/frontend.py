@@ -21,6 +21,7 @@ Addresses are ZMQ endpoints: loopback TCP by default, any tcp:// or ipc:// allow
 """
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
@@ -55,6 +56,7 @@ __all__ = [
     "RawZmqFrontEnd",
     "Received",
     "routing_id",
+    "spin_until_readable",
 ]
 
 
@@ -86,6 +88,25 @@ def routing_id(node_id: int) -> bytes:
     return f"node-{node_id}".encode()
 
 
+def spin_until_readable(socket, seconds: float) -> bool:
+    """Poll `socket` (a zmq Socket or Poller) without blocking, yielding the CPU between polls, for up to
+    `seconds`; True if something is readable.
+
+    A lockstep wait is usually answered within a few hundred µs. Blocking for it lets the (virtual) CPU
+    go idle, and on the 2-core development VM the process then wakes with cold caches and a host
+    scheduling delay: the next subframe's decode takes up to ~1.8 times as long. Spinning with
+    sched_yield keeps the core and caches warm and still lets any runnable process have the CPU.
+    """
+    if seconds <= 0:
+        return False
+    end = time.monotonic() + seconds
+    while not socket.poll(0):
+        if time.monotonic() >= end:
+            return False
+        os.sched_yield()
+    return True
+
+
 def _check_samples(samples: np.ndarray, n: int) -> None:
     if samples.shape != (n,):
         raise ValueError(f"a subframe has {n} samples, got shape {samples.shape}")
@@ -107,10 +128,14 @@ class EmulatorFrontEnd:
         numerology: Numerology = NUMEROLOGY_20MHZ,
         center_frequency_hz: float = DEFAULT_CENTER_FREQUENCY_HZ,
         send_timeout_s: float = 1.0,
+        spin_s: float = 0.0,
         context: zmq.Context | None = None,
     ):
         if type(node_id) is not int or node_id < 0:
             raise ValueError(f"node_id must be a non-negative int, got {node_id!r}")
+        if not (isinstance(spin_s, (int, float)) and 0 <= spin_s < 1):
+            raise ValueError(f"spin_s must be a number of seconds in [0, 1), got {spin_s!r}")
+        self.spin_s = float(spin_s)
         self.node_id = node_id
         self.address = address
         self.numerology = numerology
@@ -152,7 +177,8 @@ class EmulatorFrontEnd:
         )
         frames = encode(header, samples)
         try:
-            self._socket.send_multipart(frames, copy=False)
+            # copy=True: the caller may reuse its samples array as soon as this returns.
+            self._socket.send_multipart(frames, copy=True)
         except zmq.Again:
             raise FrontEndTimeout(
                 f"node {self.node_id}: the {self._peer} does not take TX for subframe {subframe}",
@@ -169,6 +195,7 @@ class EmulatorFrontEnd:
         )
         deadline = time.monotonic() + timeout_s
         while True:
+            spin_until_readable(self._socket, self.spin_s)
             left_ms = (deadline - time.monotonic()) * 1000
             if left_ms <= 0 or not self._socket.poll(max(1, int(left_ms))):
                 raise FrontEndTimeout(

@@ -143,11 +143,14 @@ def _as_samples(samples: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(x, dtype=SAMPLE_DTYPE)
 
 
-def encode(header: IqHeader, samples: np.ndarray | None) -> list[bytes]:
+def encode(header: IqHeader, samples: np.ndarray | None) -> list:
     """[msgpack header, little-endian complex64 bytes] of one subframe; n_samples is taken from samples.
 
-    SILENT or IDLE messages must come without samples (their second frame is empty). Raises ValueError
-    on anything the decoder would reject, so a node never puts a bad message on the wire.
+    The samples frame is a byte view of the (complex64, contiguous) samples, not a copy: send it with
+    zmq's copy=True, or zero-copy (copy=False) only if nothing writes to the samples afterwards (a
+    245,760-byte subframe costs ~70 µs less that way). SILENT or IDLE messages must come without
+    samples (their second frame is empty). Raises ValueError on anything the decoder would reject, so
+    a node never puts a bad message on the wire.
     """
     if samples is None:
         if not header.flags & (SILENT | IDLE):
@@ -160,7 +163,7 @@ def encode(header: IqHeader, samples: np.ndarray | None) -> list[bytes]:
         x = _as_samples(samples)
         if x.size == 0:
             raise ValueError("samples is empty: send SILENT instead")
-        payload = x.tobytes()
+        payload = memoryview(x.view(np.uint8))
         n = x.size
     if header.n_samples not in (0, n):
         raise ValueError(f"header.n_samples is {header.n_samples} but {n} samples are attached")
@@ -270,6 +273,7 @@ def decode(frames: list[bytes], expected: Expectation | None = None) -> tuple[Iq
         if nbytes != n * BYTES_PER_SAMPLE:
             _fail(f"header says n_samples={n} but the samples frame holds {nbytes // BYTES_PER_SAMPLE}", "n_samples", node)
         samples = np.frombuffer(frames[1], dtype=SAMPLE_DTYPE)
+        samples.flags.writeable = False  # even over a writable buffer: the sender's samples are not ours
         if not all_finite(samples):
             _fail("samples contain NaN or inf", "samples", node)
     header = IqHeader(

@@ -187,6 +187,22 @@ def test_same_seed_same_samples_bit_for_bit(frames):
             assert not np.array_equal(ka[node].samples, kc[node].samples)
 
 
+def test_receptions_stream_the_same_answers_as_step(frames):
+    # What the process sends as each receiver is ready is what step returns, bit for bit: transmitters
+    # (half duplex) first, then the receivers in scenario order.
+    s = scenario([0, 40, 90, 150], fading="eva", ppm=[0.1, -0.1, 0.05, 0.0])
+    a, b = EmulatorCore(s), EmulatorCore(s)
+    pos = positions_at(s.vehicles, 0)
+    for k in range(3):
+        tx = {2: (frames["a"][0], 23.0)}
+        whole = a.step(k, tx, pos)
+        streamed = list(b.receptions(k, tx, pos))
+        assert [node for node, _ in streamed] == [2, 1, 3, 4]
+        assert streamed[0][1].half_duplex and b.last_active_links == a.last_active_links == 3
+        for node, r in streamed[1:]:
+            assert np.array_equal(r.samples, whole[node].samples) and r.heard == whole[node].heard == (2,)
+
+
 def test_flat_rayleigh_links_are_independent_with_unit_mean_power(frames):
     # 24 receivers on a circle of 100 m around the transmitter: equal path loss, independent fading.
     n = 24

@@ -40,6 +40,7 @@ def test_defaults_and_values(tmp_path):
         ("[channel]\npath_loss = 'hata'", "channel.path_loss"),
         ("[traffic]\nperiod_ms = 0", "traffic.period_ms"),
         ("[radio]\nn_subchannels = 5", "radio"),
+        ("[run]\nwait = 'busy'", "run.wait"),
     ],
 )
 def test_bad_values_name_their_key(tmp_path, extra, key):
@@ -80,3 +81,17 @@ def test_application_sections_are_checked_naming_the_key():
     for override, key in cases.items():
         with pytest.raises(ScenarioError, match=key.replace("[", r"\[").replace("]", r"\]")):
             load(Path(__file__).resolve().parents[2] / "scenarios" / "sdr2.toml", [override])
+
+
+def test_run_wait_spins_only_when_the_testbed_fits_the_cpus(tmp_path, monkeypatch):
+    import os
+
+    from hil.scenario import SPIN_WAIT_S
+
+    path = write(tmp_path, BASE)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
+    assert load(path).spin_wait_s() == SPIN_WAIT_S  # 3 processes on 2 CPUs
+    assert load(path, ["run.wait=block"]).spin_wait_s() == 0.0
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})
+    assert load(path).spin_wait_s() == 0.0  # 3 processes on 1 CPU: spinners would take its time
+    assert load(path, ["run.wait=spin"]).spin_wait_s() == SPIN_WAIT_S

@@ -19,6 +19,7 @@ import pytest
 from radio.channel.link import (
     FRACTIONAL_DELAY_TAPS,
     DelayLine,
+    LinkPath,
     amplitude_gain,
     apply_cfo,
     cfo_hz,
@@ -28,6 +29,7 @@ from radio.channel.link import (
     mean_power_dbm,
     mw_to_dbm,
     noise_power_dbm,
+    power_scale,
     propagation_delay_samples,
     received_power_dbm,
     scale_to_power,
@@ -266,3 +268,36 @@ def test_bad_inputs_raise():
         cfo_hz(0.1, 0.0, -1.0)
     with pytest.raises(ValueError, match="max_delay_samples"):
         DelayLine(-1)
+
+
+@pytest.mark.parametrize("f_cfo,delays", [
+    (1180.0, [37.4, 37.4, 37.41]),   # fractional delay with CFO, slowly moving
+    (0.0, [0.0, 5.0, 5.5]),          # no CFO; zero, integer and fractional delay
+    (-590.0, [2.3, 2.3, 150.7]),     # a delay that outgrows the kept history
+])
+def test_link_path_adds_the_delayed_rotated_signal_in_one_pass(f_cfo, delays):
+    # LinkPath.add_to must equal gain * apply_cfo(DelayLine.apply(x)) (each checked against its
+    # definition above), subframe after subframe, added to what acc already holds.
+    path = LinkPath(f_cfo, FS)
+    line = DelayLine(max_delay_samples=1024)
+    for k, delay in enumerate(delays):
+        x = _random_iq(N, 10 + k)
+        start = (1000 + k) * N
+        acc = _random_iq(N, 20 + k)
+        expected = acc + np.float32(0.3) * apply_cfo(line.apply(x, delay, start), f_cfo, FS, start)
+        path.add_to(acc, x, delay, start, 0.3)
+        # At 2.3 samples the path kept 64 samples of history; the first ~100 outputs of a jump to 150.7
+        # need older ones, already dropped (the documented growth), so those are left out.
+        first = 192 if delay > 100 else 0
+        np.testing.assert_allclose(acc[first:], expected[first:], atol=2e-6)
+    with pytest.raises(ValueError, match="acc"):
+        path.add_to(np.zeros(N, np.complex128), x, 1.0, 0, 1.0)
+    with pytest.raises(ValueError, match="delay_samples"):
+        path.add_to(np.zeros(N, np.complex64), x, -1.0, 0, 1.0)
+
+
+def test_power_scale_brings_the_transmitted_part_to_the_power():
+    x = _random_iq(N, 3)
+    g = power_scale(x, 23.0)
+    assert mean_power_dbm(x * np.float32(g)) == pytest.approx(23.0, abs=1e-6)
+    np.testing.assert_allclose(scale_to_power(x, 23.0), x * np.float32(g), rtol=1e-6)

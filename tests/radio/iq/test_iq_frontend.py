@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import zmq
 
-from radio.iq.frontend import EmulatorFrontEnd, FrontEnd, RawZmqFrontEnd, Received, routing_id
+from radio.iq.frontend import EmulatorFrontEnd, FrontEnd, RawZmqFrontEnd, Received, routing_id, spin_until_readable
 from radio.iq.native import IDLE, SILENT, FrontEndTimeout, IqFormatError, IqHeader, decode, encode
 from radio.sidelink.pool import PAPER_POOL
 from radio.sidelink.receiver import SidelinkReceiver
@@ -256,3 +256,40 @@ def test_the_same_baseband_runs_over_the_raw_front_end():
         got = _strip(_receive_all(b, 20))
     # A raw link has no IDLE: the silent subframe arrives as zeros, in which nothing decodes.
     assert got == PAYLOADS
+
+
+def test_spin_until_readable_sees_a_message_from_another_thread_and_gives_up_on_silence():
+    context = zmq.Context()
+    pull = context.socket(zmq.PULL)
+    port = pull.bind_to_random_port("tcp://127.0.0.1")
+    push = context.socket(zmq.PUSH)
+    push.connect(f"tcp://127.0.0.1:{port}")
+    try:
+        assert not spin_until_readable(pull, 0.01)  # nothing sent: gives up after the spin
+        assert not spin_until_readable(pull, 0.0)
+        sender = threading.Timer(0.02, lambda: push.send(b"x"))
+        sender.start()
+        assert spin_until_readable(pull, 2.0)
+        assert pull.recv(zmq.NOBLOCK) == b"x"
+        sender.join()
+        poller = zmq.Poller()
+        poller.register(pull, zmq.POLLIN)
+        push.send(b"y")
+        assert spin_until_readable(poller, 2.0)  # a Poller works the same
+    finally:
+        push.close(0)
+        pull.close(0)
+        context.term()
+
+
+def test_emulator_front_end_spinning_receives_the_same(emulator):
+    front = EmulatorFrontEnd(5, emulator.address, spin_s=0.002)
+    try:
+        x = _subframe()
+        front.transmit(0, x, 23.0)
+        got = front.receive(0, timeout_s=5.0)
+        np.testing.assert_array_equal(got.samples, x * np.float32(emulator.gain))
+    finally:
+        front.close()
+    with pytest.raises(ValueError, match="spin_s"):
+        EmulatorFrontEnd(5, emulator.address, spin_s=2.0)
