@@ -304,11 +304,21 @@ class EmulatorCore:
         return out
 
     def prepare(self) -> None:
-        """Draw the noise bank now (~150 ms) rather than in the first subframe anyone hears (the process does
-        this while the vehicles start, so the subframe clock never pays for it)."""
-        if self._noise_bank is None:
-            rng = np.random.default_rng(np.random.SeedSequence((self.seed, NOISE_STREAM)))
-            self._noise_bank = rng.standard_normal(2 * NOISE_BANK_SAMPLES, dtype=np.float32).view(np.complex64)
+        """Draw the noise bank (~150 ms) and load the compiled link kernels now rather than in the first
+        subframe anyone hears (the process does this while the vehicles start, so the subframe clock
+        never pays for it). Touches no link state."""
+        if self._noise_bank is not None:
+            return
+        rng = np.random.default_rng(np.random.SeedSequence((self.seed, NOISE_STREAM)))
+        self._noise_bank = rng.standard_normal(2 * NOISE_BANK_SAMPLES, dtype=np.float32).view(np.complex64)
+        silence = np.zeros(self.n_samples, np.complex64)
+        LinkPath(1.0, self.sample_rate_hz).add_to(silence.copy(), silence, 1.5, 0, 1.0)
+        power_scale(silence + 1, 0.0, self.numerology)
+        if self.shadowing is not None:
+            ShadowingField(1.0, 10.0, 0).update(np.zeros((2, 3)), np.array([[0, 1]]))
+        if self.scenario.channel.fading != "none":
+            FadingChannel("EPA", 10.0, self.sample_rate_hz, np.random.SeedSequence(0)).apply(silence, 0)
+            FadingChannel("flat", 10.0, self.sample_rate_hz, np.random.SeedSequence(0)).apply(silence, 0)
 
     def _noise(self, node: int, subframe: int) -> np.ndarray:
         """This receiver's noise for this subframe: a window of the bank, scaled (see module docstring)."""

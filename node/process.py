@@ -75,6 +75,16 @@ class VehicleRadio:
             self._outbox: list[tuple[int, bytes]] = []  # (ms it may go on air, frame)
             self._seq = 0
 
+    def warm_up(self) -> None:
+        """Send and decode one throw-away subframe in this vehicle's format, touching no traffic, MAC or
+        application state: numba loads its compiled code on a function's first call (~0.25 s for the
+        transmitter and receiver), which belongs to start-up, not to the first subframes of the run."""
+        traffic = self.config.traffic
+        n_subchannels = self.config.mac.subchannels_per_tx if self.mac is not None else 1
+        tx = make_transmission(self.pool, b"", 0, n_subchannels=n_subchannels, mcs=traffic.mcs,
+                               transmission_format=traffic.transmission_format)
+        self.receiver.receive(self.transmitter.transmit([tx], 0), 0)
+
     def transmit(self, subframe: int, state: WorldState | None = None):
         """(samples or None, the packet sent or None) for this subframe."""
         grant = None
@@ -236,6 +246,7 @@ def run_node(config: NodeConfig, front, out_dir: Path, bridge=None) -> int:
         try:
             last = config.duration_ms - 1
             pipelined = getattr(front, "pipelined", False)
+            radio.warm_up()
             if bridge is not None:
                 bridge.handshake(STARTUP_TIMEOUT_S)
                 state = bridge.state(0, STARTUP_TIMEOUT_S)
