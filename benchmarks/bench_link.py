@@ -7,6 +7,8 @@ Baselines, measured in the same run:
   delay does; circular, so it is not even the same operation at the edges), (b) np.convolve of the
   same 32 windowed-sinc taps in complex128;
 - CFO: exp(j 2 pi f (start + n) / fs) evaluated per sample in float64, times x, cast to complex64;
+- one emulator link (LinkPath.add_to: delay, CFO, gain and the sum in one pass): the same done by
+  DelayLine.apply, then apply_cfo, then acc += gain * y, the functions it fuses;
 - shadowing: the same AR(1) update written as a Python loop over the 496 links (one math.exp and one
   Generator.standard_normal call per link), the way simulators usually write it.
 """
@@ -17,7 +19,7 @@ import math
 
 import numpy as np
 
-from radio.channel.link import DelayLine, apply_cfo, fractional_delay, fractional_delay_taps
+from radio.channel.link import DelayLine, LinkPath, apply_cfo, fractional_delay, fractional_delay_taps
 from radio.channel.shadowing import ShadowingField, all_pairs
 from _timing import median_us  # noqa: E402
 
@@ -109,6 +111,18 @@ def main() -> None:
     fast = median_us(lambda k: apply_cfo(x, 1180.0, FS_HZ, start0 + k * SUBFRAME), args.repeats)
     naive = median_us(lambda k: _naive_cfo(x, 1180.0, start0 + k * SUBFRAME), args.naive_repeats)
     row("apply_cfo", fast, "per-sample float64 exp", naive)
+
+    acc = np.zeros(SUBFRAME, np.complex64)
+    path = LinkPath(1180.0, FS_HZ)
+    fused = median_us(lambda k: path.add_to(acc, x, delay, start0 + k * SUBFRAME, 0.5), args.repeats)
+    line = DelayLine(max_delay_samples=1024)
+
+    def composed(k):
+        start = start0 + k * SUBFRAME
+        acc[:] += np.float32(0.5) * apply_cfo(line.apply(x, delay, start), 1180.0, FS_HZ, start)
+
+    apart = median_us(composed, args.repeats)
+    row("LinkPath.add_to (one link)", fused, "DelayLine+apply_cfo+add", apart)
 
     pos0 = rng.uniform(0.0, 2000.0, (N_VEHICLES, 3))
     vel = rng.uniform(20.0, 35.0, (N_VEHICLES, 1)) * np.array([[1.0, 0.0, 0.0]])
