@@ -74,7 +74,8 @@ class FrontEnd(Protocol):
     """What the baseband needs of a radio: send one subframe, get one subframe, close."""
 
     def transmit(self, subframe: int, samples: np.ndarray | None, tx_power_dbm: float) -> None:
-        """Send subframe k's samples (None: SILENT, nothing on air)."""
+        """Send subframe k's samples (None: SILENT, nothing on air). A front end may send them zero-copy:
+        the caller must not write to the array afterwards (the transmitter makes a new one per subframe)."""
 
     def receive(self, subframe: int, timeout_s: float) -> Received:
         """Subframe k as heard by this node; FrontEndTimeout naming the peer if it does not come."""
@@ -164,7 +165,7 @@ class EmulatorFrontEnd:
         return f"emulator at {self.address}"
 
     def transmit(self, subframe: int, samples: np.ndarray | None, tx_power_dbm: float) -> None:
-        """Send TX_k (SILENT when samples is None) to the emulator."""
+        """Send TX_k (SILENT when samples is None) to the emulator, zero-copy: do not write to samples after."""
         if samples is not None:
             _check_samples(np.asarray(samples), self.samples_per_subframe)
         header = IqHeader(
@@ -177,8 +178,8 @@ class EmulatorFrontEnd:
         )
         frames = encode(header, samples)
         try:
-            # copy=True: the caller may reuse its samples array as soon as this returns.
-            self._socket.send_multipart(frames, copy=True)
+            # Zero-copy (see FrontEnd.transmit): a 245 kB copy into a fresh zmq buffer costs ~50-150 µs.
+            self._socket.send_multipart(frames, copy=False)
         except zmq.Again:
             raise FrontEndTimeout(
                 f"node {self.node_id}: the {self._peer} does not take TX for subframe {subframe}",

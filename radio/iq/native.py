@@ -147,8 +147,8 @@ def encode(header: IqHeader, samples: np.ndarray | None) -> list:
     """[msgpack header, little-endian complex64 bytes] of one subframe; n_samples is taken from samples.
 
     The samples frame is a byte view of the (complex64, contiguous) samples, not a copy: send it with
-    zmq's copy=True, or zero-copy (copy=False) only if nothing writes to the samples afterwards (a
-    245,760-byte subframe costs ~70 µs less that way). SILENT or IDLE messages must come without
+    zmq's copy=True, or zero-copy (copy=False, what the emulator and EmulatorFrontEnd do) only if
+    nothing writes to the samples afterwards (a 245,760-byte subframe costs ~40-100 µs less that way). SILENT or IDLE messages must come without
     samples (their second frame is empty). Raises ValueError on anything the decoder would reject, so
     a node never puts a bad message on the wire.
     """
