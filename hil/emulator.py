@@ -97,9 +97,10 @@ Rules:
 - A stale TX (subframe k' < k, e.g. left over from a node's retry) is dropped with a warning
   ("stale_subframe"); a future one (k' > k) means the node lost lockstep: the run ends (exit 4).
 - A vehicle that has not sent TX_k within run.peer_timeout_s ends the run (exit 3) with a message
-  naming the missing vehicle ids. For subframe 0 the wait is at least STARTUP_TIMEOUT_S = 60 s, since
-  every vehicle process first imports and compiles its radio stack (on a shared 2-core machine, 32 of
-  them take tens of seconds).
+  naming the missing vehicle ids. For subframe 0 the wait is at least STARTUP_TIMEOUT_S = 120 s, since
+  every vehicle process first imports and warms up its radio stack (32 of them on a shared 2-core
+  machine take tens of seconds; with numba's cache cold the first compiles for ~20 s before the rest
+  load it, node.process.warm_up_one_at_first).
 - Paced mode (run.mode = "paced"): the clock t0 starts when the last TX_0 has arrived; subframe k's
   replies are held until t0 + (k + 1) ms (time.monotonic). A subframe whose replies are ready after
   that deadline is sent at once and counted late; the count and the worst lateness are reported, and
@@ -183,7 +184,7 @@ EXIT_INTERRUPTED = 130
 EXIT_TERMINATED = 143
 
 SKIP_BELOW_NOISE_DB = 30.0
-STARTUP_TIMEOUT_S = 60.0
+STARTUP_TIMEOUT_S = 120.0
 CLOSE_LINGER_MS = 5000
 OCCUPANCY_FLUSH_ROWS = 100
 # A TX claiming a power outside this range is rejected: it would overflow float32 or mean a unit mix-up.

@@ -75,7 +75,12 @@ def launch(scenario_path: Path, overrides: list[str], scenario: Scenario, run_di
     from hil.plots import plot_prr_by_distance, plot_status, plot_trajectory
     from hil.results import compute_metrics, compute_status_metrics
 
+    from node.process import WARM_DONE, WARM_LOCK
+
     run_dir.mkdir(parents=True, exist_ok=True)
+    warm_files = [run_dir / WARM_LOCK, run_dir / WARM_DONE]  # the vehicles' warm-up turn (node.process)
+    for path in warm_files:  # a reused run directory: this run's first vehicle warms up first again
+        path.unlink(missing_ok=True)
     (run_dir / "scenario.json").write_text(json.dumps(scenario.to_dict(), indent=2))
     address = free_tcp_address()
     common = [str(scenario_path), *[f"--set={o}" for o in overrides], "--out", str(run_dir)]
@@ -124,6 +129,8 @@ def launch(scenario_path: Path, overrides: list[str], scenario: Scenario, run_di
         # while the reader still blocks in it would deadlock on the file's lock.
         reader.join()
         processes["emulator"].stdout.close()
+        for path in warm_files:
+            path.unlink(missing_ok=True)
     completed = scenario.run.duration_ms
     if code:
         try:  # the emulator's own count is exact; the progress lines may lag it

@@ -193,6 +193,30 @@ class VehicleRadio:
         return rows
 
 
+WARM_LOCK = ".warm-up.lock"
+WARM_DONE = ".warm-up.done"
+
+
+def warm_up_one_at_first(radio: VehicleRadio, out_dir: Path) -> None:
+    """`radio.warm_up()`, the first vehicle of a run directory alone, the others after it, together.
+
+    With numba's cache cold (a fresh install, an edited kernel) a warm-up compiles for ~20 s; 32
+    vehicles doing that at once on 2 cores would take ~6 min and outlast the emulator's start-up
+    timeout. One compiles and caches, the rest then load the cache (~1 s each) in parallel. With a warm
+    cache the first holds the others back by ~0.3 s. The lock files are removed by the launcher."""
+    import fcntl
+
+    done = out_dir / WARM_DONE
+    with (out_dir / WARM_LOCK).open("a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        first = not done.exists()
+        if first:
+            radio.warm_up()
+            done.touch()
+    if not first:
+        radio.warm_up()
+
+
 def controller_command(config: NodeConfig, state: WorldState, app: VehicleApp | None = None):
     """The acceleration this vehicle's controller decides from state_k (None: it commands nothing). A
     platoon follower applies what its leader last sent it."""
@@ -246,7 +270,7 @@ def run_node(config: NodeConfig, front, out_dir: Path, bridge=None) -> int:
         try:
             last = config.duration_ms - 1
             pipelined = getattr(front, "pipelined", False)
-            radio.warm_up()
+            warm_up_one_at_first(radio, out_dir)
             if bridge is not None:
                 bridge.handshake(STARTUP_TIMEOUT_S)
                 state = bridge.state(0, STARTUP_TIMEOUT_S)

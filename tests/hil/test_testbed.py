@@ -50,6 +50,7 @@ def test_two_vehicles_50_m_apart_lose_nothing(tmp_path):
     assert metrics["complete"] and metrics["transmissions"] == 40
     assert metrics["prr"] == 1.0 and sum(metrics["losses"].values()) == 0
     assert len(receptions(tmp_path / "run", 2)) == 20
+    assert not list((tmp_path / "run").glob(".warm-up*"))  # the launcher removes the warm-up turn files
 
 
 def test_prr_falls_with_distance_where_path_loss_says(tmp_path):

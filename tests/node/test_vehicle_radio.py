@@ -38,3 +38,35 @@ id = 2
     (row,) = b.receive(0, (samples + noise).astype(np.complex64))
     assert row["event"] == "rx" and row["peer"] == 1 and row["seq"] == 0 and row["subchannel"] == packet.subchannel
     assert a.transmit(1) == (None, None)
+
+
+def test_warm_up_changes_no_state_and_the_first_vehicle_of_a_run_goes_alone(tmp_path):
+    import multiprocessing
+    import time
+
+    from node.process import WARM_DONE, warm_up_one_at_first
+
+    s = load({"traffic": {"period_ms": 5, "offset_ms": 0}, "vehicles": [{"id": 1}, {"id": 2}]})
+    a, b = VehicleRadio(s.node_config(1)), VehicleRadio(s.node_config(1))
+    a.warm_up()
+    assert all(np.array_equal(x, y) for x, y in zip(a.transmit(0), b.transmit(0)) if isinstance(x, np.ndarray))
+
+    # The first caller holds the lock while it warms up; a second process waits, then goes.
+    class Slow:
+        def warm_up(self):
+            time.sleep(0.5)
+
+    warm_up_one_at_first(Slow(), tmp_path)
+    assert (tmp_path / WARM_DONE).exists()
+    (tmp_path / WARM_DONE).unlink()
+    ctx = multiprocessing.get_context("fork")
+    first = ctx.Process(target=warm_up_one_at_first, args=(Slow(), tmp_path))
+    first.start()
+    while not (tmp_path / ".warm-up.lock").exists():
+        time.sleep(0.01)
+    time.sleep(0.1)
+    start = time.monotonic()
+    warm_up_one_at_first(Slow(), tmp_path)  # waits for the first, then warms itself
+    assert time.monotonic() - start >= 0.6
+    first.join(5)
+    assert first.exitcode == 0
