@@ -37,7 +37,7 @@ class RunConfig:
     peer_timeout_s: float = 10.0  # a process silent this long ends the run
     progress_every_ms: int = 100
     # How the processes wait for each other: spin (poll + sched_yield for up to SPIN_WAIT_S, then block),
-    # block, or auto = spin when the testbed has at most 2 processes per CPU (`spin_wait_s`).
+    # block, or auto = spin when the testbed has at most 3 processes per CPU (`spin_wait_s`).
     wait: str = "auto"
 
     def _validate(self, at: str) -> None:
@@ -324,14 +324,15 @@ class Scenario:
     def spin_wait_s(self) -> float:
         """How long a process spins (radio.iq.spin_until_readable) before it blocks: run.wait resolved.
 
-        auto spins when the testbed (emulator, vehicles, bridge) has at most 2 processes per CPU: then
-        spinning keeps the CPUs warm (3 vehicles, 10 ms traffic: RTF ~1.05 -> ~0.9 on the 2-core VM);
-        with more, the spinners take CPU from the processes that have work (8 vehicles: 5.3 -> 5.8).
+        auto spins when the testbed (emulator, vehicles, bridge) has at most 3 processes per CPU: then
+        spinning keeps the CPUs warm (on the 2-core VM, 10 ms traffic: 3 vehicles RTF 1.07 -> 0.95,
+        5 vehicles 2.23 -> 2.01, hil3.toml with its bridge 0.96 -> 0.90); with more, the spinners take
+        CPU from the processes that have work (6 vehicles: even, 8 vehicles: 5.3 -> 5.8).
         """
         wait = self.run.wait
         if wait == "auto":
             processes = len(self.vehicles) + 1 + (self.world.kind != "none")
-            wait = "spin" if processes <= 2 * len(os.sched_getaffinity(0)) else "block"
+            wait = "spin" if processes <= 3 * len(os.sched_getaffinity(0)) else "block"
         return SPIN_WAIT_S if wait == "spin" else 0.0
 
     def traffic_of(self, vehicle: VehicleConfig) -> TrafficConfig:

@@ -89,9 +89,10 @@ def test_run_wait_spins_only_when_the_testbed_fits_the_cpus(tmp_path, monkeypatc
     from hil.scenario import SPIN_WAIT_S
 
     path = write(tmp_path, BASE)
-    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
-    assert load(path).spin_wait_s() == SPIN_WAIT_S  # 3 processes on 2 CPUs
-    assert load(path, ["run.wait=block"]).spin_wait_s() == 0.0
+    (tmp_path / "bigger").mkdir()
+    bigger = write(tmp_path / "bigger", BASE + "[[vehicles]]\nid = 3\n")
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})
-    assert load(path).spin_wait_s() == 0.0  # 3 processes on 1 CPU: spinners would take its time
-    assert load(path, ["run.wait=spin"]).spin_wait_s() == SPIN_WAIT_S
+    assert load(path).spin_wait_s() == SPIN_WAIT_S  # emulator + 2 vehicles on 1 CPU
+    assert load(path, ["run.wait=block"]).spin_wait_s() == 0.0
+    assert load(bigger).spin_wait_s() == 0.0  # 4 processes on 1 CPU: spinners would take its time
+    assert load(bigger, ["run.wait=spin"]).spin_wait_s() == SPIN_WAIT_S
