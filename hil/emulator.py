@@ -687,8 +687,10 @@ class _EmulatorProcess:
         )
         frames = encode(header, reception.samples)
         try:
-            # Zero-copy: every reception's samples are a fresh array that nothing writes to again.
-            self.socket.send_multipart([self.routing_ids[node], *frames], zmq.NOBLOCK, copy=False)
+            # copy=True: zero-copy sends hand each buffer to pyzmq's garbage-collector thread, whose
+            # wake-ups and GIL grabs made a 245 kB send take 114 µs (median; p90 630 µs) in a 3-vehicle
+            # run against 54 µs (p90 70 µs) for the copy, and made the tiny IDLE sends twice as slow.
+            self.socket.send_multipart([self.routing_ids[node], *frames], zmq.NOBLOCK, copy=True)
         except zmq.ZMQError as exc:  # EHOSTUNREACH (gone) or EAGAIN (not reading): its TX_{k+1} will time out
             self.send_failures += 1
             self._log(f"could not send RX for subframe {k} to node {node}: {exc}")

@@ -74,8 +74,7 @@ class FrontEnd(Protocol):
     """What the baseband needs of a radio: send one subframe, get one subframe, close."""
 
     def transmit(self, subframe: int, samples: np.ndarray | None, tx_power_dbm: float) -> None:
-        """Send subframe k's samples (None: SILENT, nothing on air). A front end may send them zero-copy:
-        the caller must not write to the array afterwards (the transmitter makes a new one per subframe)."""
+        """Send subframe k's samples (None: SILENT, nothing on air)."""
 
     def receive(self, subframe: int, timeout_s: float) -> Received:
         """Subframe k as heard by this node; FrontEndTimeout naming the peer if it does not come."""
@@ -165,7 +164,7 @@ class EmulatorFrontEnd:
         return f"emulator at {self.address}"
 
     def transmit(self, subframe: int, samples: np.ndarray | None, tx_power_dbm: float) -> None:
-        """Send TX_k (SILENT when samples is None) to the emulator, zero-copy: do not write to samples after."""
+        """Send TX_k (SILENT when samples is None) to the emulator."""
         if samples is not None:
             _check_samples(np.asarray(samples), self.samples_per_subframe)
         header = IqHeader(
@@ -178,8 +177,9 @@ class EmulatorFrontEnd:
         )
         frames = encode(header, samples)
         try:
-            # Zero-copy (see FrontEnd.transmit): a 245 kB copy into a fresh zmq buffer costs ~50-150 µs.
-            self._socket.send_multipart(frames, copy=False)
+            # copy=True (one copy, from the samples themselves): faster in a run than zero-copy, whose
+            # buffers pyzmq's garbage-collector thread must release (see hil.emulator._send).
+            self._socket.send_multipart(frames, copy=True)
         except zmq.Again:
             raise FrontEndTimeout(
                 f"node {self.node_id}: the {self._peer} does not take TX for subframe {subframe}",

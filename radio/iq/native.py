@@ -146,9 +146,9 @@ def _as_samples(samples: np.ndarray) -> np.ndarray:
 def encode(header: IqHeader, samples: np.ndarray | None) -> list:
     """[msgpack header, little-endian complex64 bytes] of one subframe; n_samples is taken from samples.
 
-    The samples frame is a byte view of the (complex64, contiguous) samples, not a copy: send it with
-    zmq's copy=True, or zero-copy (copy=False, what the emulator and EmulatorFrontEnd do) only if
-    nothing writes to the samples afterwards (a 245,760-byte subframe costs ~40-100 µs less that way). SILENT or IDLE messages must come without
+    The samples frame is a byte view of the (complex64, contiguous) samples, not a copy, so that
+    zmq's copy=True copies them once; send it zero-copy (copy=False) only if nothing writes to the
+    samples afterwards. SILENT or IDLE messages must come without
     samples (their second frame is empty). Raises ValueError on anything the decoder would reject, so
     a node never puts a bad message on the wire.
     """
