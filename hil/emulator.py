@@ -66,7 +66,7 @@ Cost (benchmarks/bench_emulator.py, one core of the 2-core development machine, 
 nobody hears costs ~10-35 µs; a receiving vehicle costs ~25 µs for its noise window plus ~130-250 µs
 per link it hears (AWGN with delay and CFO: the 32-tap fractional delay is ~60 µs of the ~85 µs
 `LinkPath` pass, the rest is Python per link and per subframe). 3 vehicles with one on air take
-~0.5 ms per subframe, 8 with one ~1.4 ms, 32 with four ~15 ms: lockstep runs are slower than real time
+~0.5 ms per subframe, 8 with one ~1.4 ms, 32 with four ~17 ms: lockstep runs are slower than real time
 at the larger sizes, which lockstep allows and paced mode reports.
 
 The process (`run_emulator`)
