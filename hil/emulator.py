@@ -148,8 +148,8 @@ from radio.channel.link import (
     cfo_hz,
     dbm_to_mw,
     noise_power_dbm,
+    SPEED_OF_LIGHT_MPS,
     power_scale,
-    propagation_delay_samples,
 )
 from radio.channel.pathloss import get_path_loss_model
 from radio.channel.shadowing import ShadowingField
@@ -403,9 +403,9 @@ class EmulatorCore:
         # Per link (T, R): amplitude from the samples' own level to the received level, and delay in samples.
         gain = np.array([t[3] for t in radiating])[:, None] * amplitude_gain(-loss_db)
         ch = self.scenario.channel
-        if ch.propagation_delay:
+        if ch.propagation_delay:  # d / c in samples (propagation_delay_samples, without its checks: pos is checked)
             distance = np.linalg.norm(pos[tx][:, None, :] - pos[rx][None, :, :], axis=-1)
-            delay = propagation_delay_samples(distance, self.sample_rate_hz)
+            delay = distance * (self.sample_rate_hz / SPEED_OF_LIGHT_MPS)
         else:
             delay = np.zeros(gain.shape)
 

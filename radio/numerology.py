@@ -5,6 +5,7 @@ TS 36.211 §9.2 (sidelink slot structure, normal CP only for transmission modes 
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 SUBCARRIERS_PER_RB = 12
@@ -42,6 +43,7 @@ class Numerology:
     def samples_per_subframe(self) -> int:
         return 15 * self.n_fft
 
+    @functools.lru_cache(maxsize=64)  # a frozen, hashable dataclass: ~5 µs of Python once, not per call
     def symbol_start(self, symbol: int) -> int:
         """Index of the first sample (CP included) of a symbol within the subframe."""
         return sum(self.cp_length(s) + self.n_fft for s in range(symbol))
