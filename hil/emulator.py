@@ -16,8 +16,8 @@ reads like a GNU Radio flowgraph:
 
     gain (path loss + shadowing) -> fading -> propagation delay -> CFO -> sum over i -> + noise
 
-- Path loss: the scenario's model (`radio.channel.pathloss`), `loss_between_db` of the two positions
-  (the 3-D distance, or the street legs for the Manhattan NLOS model).
+- Path loss: the scenario's model (`radio.channel.pathloss`) of the 3-D distance (`loss_db`), or of
+  the street legs between the two positions for the Manhattan NLOS model (`loss_between_db`).
 - Shadowing (if channel.shadowing): one `ShadowingField` with the model's sigma and decorrelation
   distance, seeded with run.seed, reciprocal ((i, j) and (j, i) share it), advanced in the subframes
   where the link is evaluated (the AR(1) update is exact for any split of the distance travelled).
@@ -395,7 +395,11 @@ class EmulatorCore:
 
         tx = np.array([t[0] for t in radiating])
         rx = np.array(receivers)
-        loss_db = np.asarray(self.path_loss.loss_between_db(pos[tx][:, None, :], pos[rx][None, :, :], self.carrier_hz))
+        distance = np.linalg.norm(pos[tx][:, None, :] - pos[rx][None, :, :], axis=-1)  # (T, R) m
+        if self.path_loss.needs_geometry:  # the Manhattan model takes the street legs, not the distance
+            loss_db = np.asarray(self.path_loss.loss_between_db(pos[tx][:, None, :], pos[rx][None, :, :], self.carrier_hz))
+        else:
+            loss_db = np.asarray(self.path_loss.loss_db(distance, self.carrier_hz))
         if self.shadowing is not None:
             pairs = np.column_stack((np.repeat(tx, rx.size), np.tile(rx, tx.size)))  # (T*R, 2), row-major
             loss_db = loss_db + self.shadowing.update(pos, pairs).reshape(loss_db.shape)
@@ -404,7 +408,6 @@ class EmulatorCore:
         gain = np.array([t[3] for t in radiating])[:, None] * amplitude_gain(-loss_db)
         ch = self.scenario.channel
         if ch.propagation_delay:  # d / c in samples (propagation_delay_samples, without its checks: pos is checked)
-            distance = np.linalg.norm(pos[tx][:, None, :] - pos[rx][None, :, :], axis=-1)
             delay = distance * (self.sample_rate_hz / SPEED_OF_LIGHT_MPS)
         else:
             delay = np.zeros(gain.shape)
