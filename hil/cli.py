@@ -318,16 +318,16 @@ def node_main(argv: list[str]) -> int:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, terminate)
-    from radio.iq import EmulatorFrontEnd, RawZmqFrontEnd
+    from radio.iq import EmulatorFrontEnd, RawZmqFrontEnd, routing_id
     from radio.numerology import numerology_for_bandwidth
 
     numerology = numerology_for_bandwidth(config.bandwidth_mhz)
+    spin_s = scenario.spin_wait_s()
     try:
         if args.frontend == "raw":
             front = RawZmqFrontEnd(args.raw_tx, args.raw_rx, numerology=numerology)
         else:
-            front = EmulatorFrontEnd(config.node_id, args.emulator, numerology=numerology,
-                                     spin_s=scenario.spin_wait_s())
+            front = EmulatorFrontEnd(config.node_id, args.emulator, numerology=numerology, spin_s=spin_s)
     except (ValueError, OSError) as error:
         print(f"hil node: {error}", file=sys.stderr)
         return 2
@@ -335,8 +335,7 @@ def node_main(argv: list[str]) -> int:
     if scenario.world.kind != "none":
         from sumo_bridge.protocol import BridgePeer
 
-        bridge = BridgePeer(args.bridge_state, args.bridge_command, f"node-{config.node_id}".encode(),
-                            spin_s=scenario.spin_wait_s())
+        bridge = BridgePeer(args.bridge_state, args.bridge_command, routing_id(config.node_id), spin_s=spin_s)
     return run_node(config, front, args.out, bridge)
 
 

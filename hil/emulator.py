@@ -153,7 +153,7 @@ from radio.channel.link import (
 )
 from radio.channel.pathloss import get_path_loss_model
 from radio.channel.shadowing import ShadowingField
-from radio.iq.frontend import spin_until_readable
+from radio.iq.frontend import routing_id, spin_until_readable
 from radio.numerology import numerology_for_bandwidth
 
 __all__ = [
@@ -243,6 +243,9 @@ class EmulatorCore:
         self.ids = tuple(v.id for v in scenario.vehicles)
         self.index = {node: i for i, node in enumerate(self.ids)}
         self.noise_power_dbm = noise_power_dbm(self.sample_rate_hz, scenario.radio.noise_figure_db)
+        # The two answers without samples are the same every subframe (Reception is frozen).
+        self._idle = Reception(None, idle=True, half_duplex=False, noise_power_dbm=self.noise_power_dbm)
+        self._half_duplex = Reception(None, idle=False, half_duplex=True, noise_power_dbm=self.noise_power_dbm)
         self._noise_mw = float(dbm_to_mw(self.noise_power_dbm))
         self._skip_mw = self._noise_mw * 10.0 ** (-SKIP_BELOW_NOISE_DB / 10.0)
         self._noise_scale = np.float32(math.sqrt(self._noise_mw / 2.0))
@@ -387,17 +390,16 @@ class EmulatorCore:
         n = len(self.ids)
         transmitting = {t[0] for t in on_air}
         receivers = [j for j in range(n) if j not in transmitting]
-        idle = Reception(None, idle=True, half_duplex=False, noise_power_dbm=self.noise_power_dbm)
-        half_duplex = Reception(None, idle=False, half_duplex=True, noise_power_dbm=self.noise_power_dbm)
         radiating = [t for t in on_air if t[1] is not None]
         if not radiating or not receivers:
-            return self._answers(subframe, transmitting, receivers, idle, half_duplex)
+            return self._answers(subframe, transmitting, receivers)
 
         tx = np.array([t[0] for t in radiating])
         rx = np.array(receivers)
-        distance = np.linalg.norm(pos[tx][:, None, :] - pos[rx][None, :, :], axis=-1)  # (T, R) m
+        at_tx, at_rx = pos[tx][:, None, :], pos[rx][None, :, :]
+        distance = np.linalg.norm(at_tx - at_rx, axis=-1)  # (T, R) m
         if self.path_loss.needs_geometry:  # the Manhattan model takes the street legs, not the distance
-            loss_db = np.asarray(self.path_loss.loss_between_db(pos[tx][:, None, :], pos[rx][None, :, :], self.carrier_hz))
+            loss_db = np.asarray(self.path_loss.loss_between_db(at_tx, at_rx, self.carrier_hz))
         else:
             loss_db = np.asarray(self.path_loss.loss_db(distance, self.carrier_hz))
         if self.shadowing is not None:
@@ -412,15 +414,15 @@ class EmulatorCore:
         else:
             delay = np.zeros(gain.shape)
 
-        return self._answers(subframe, transmitting, receivers, idle, half_duplex, (radiating, power_mw, gain, delay))
+        return self._answers(subframe, transmitting, receivers, (radiating, power_mw, gain, delay))
 
-    def _answers(self, subframe, transmitting, receivers, idle, half_duplex, links=None):
+    def _answers(self, subframe, transmitting, receivers, links=None):
         """The generator behind `receptions`: half duplex first, then each receiver (all idle if links is None)."""
         for i in transmitting:
-            yield self.ids[i], half_duplex
+            yield self.ids[i], self._half_duplex
         if links is None:
             for j in receivers:
-                yield self.ids[j], idle
+                yield self.ids[j], self._idle
             return
         radiating, power_mw, gain, delay = links
         ch = self.scenario.channel
@@ -430,7 +432,7 @@ class EmulatorCore:
             skipped = np.cumsum(power_mw[order, c]) <= self._skip_mw
             keep = np.sort(order[~skipped])  # scenario order: a fixed summation order
             if keep.size == 0:
-                yield self.ids[j], idle
+                yield self.ids[j], self._idle
                 continue
             acc = self._noise(self.ids[j], subframe)
             for t in keep:
@@ -492,8 +494,8 @@ class _EmulatorProcess:
         self.stop_event = stop_event
         self.signal_code: int | None = None
         self.ids = core.ids
-        self.by_routing_id = {f"node-{node}".encode(): node for node in self.ids}
-        self.routing_ids = {node: rid for rid, node in self.by_routing_id.items()}
+        self.routing_ids = {node: routing_id(node) for node in self.ids}
+        self.by_routing_id = {rid: node for node, rid in self.routing_ids.items()}
         self.spin_s = scenario.spin_wait_s()
         self.rejected: dict[str, int] = {}
         self.send_failures = 0
@@ -842,7 +844,7 @@ def run_emulator(scenario: Scenario, address: str = DEFAULT_ADDRESS, out_dir: st
     if bridge is not None:
         from sumo_bridge.protocol import BridgePeer
 
-        proc.bridge = BridgePeer(*bridge, b"emulator", spin_s=scenario.spin_wait_s())
+        proc.bridge = BridgePeer(*bridge, b"emulator", spin_s=proc.spin_s)
 
     previous = {}
     if threading.current_thread() is threading.main_thread():
