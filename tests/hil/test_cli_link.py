@@ -3,21 +3,16 @@ import csv
 import json
 import os
 import signal
-import subprocess
-import sys
 import time
 
 import pytest
+from conftest import hil, hil_popen, wait_until_gone
 
-HIL = [sys.executable, "-m", "hil.cli"]
-
-
-def run(*args, **kwargs):
-    return subprocess.run([*HIL, *args], capture_output=True, text=True, timeout=300, **kwargs)
+pytestmark = pytest.mark.processes
 
 
 def test_json_output_csv_and_plot(tmp_path):
-    result = run("link", "uncoded", "--scheme", "QPSK", "--snr-db", "0:4:2", "--max-frames", "20",
+    result = hil("link", "uncoded", "--scheme", "QPSK", "--snr-db", "0:4:2", "--max-frames", "20",
                  "--json", "--out", str(tmp_path))
     assert result.returncode == 0, result.stderr
     document = json.loads(result.stdout)
@@ -33,8 +28,8 @@ def test_json_output_csv_and_plot(tmp_path):
 
 def test_same_seed_same_result(tmp_path):
     args = ("link", "pssch", "--mcs", "5", "--snr-db=-2,-1", "--max-frames", "40", "--json", "--workers", "2")
-    first = json.loads(run(*args, "--out", str(tmp_path / "a")).stdout)
-    second = json.loads(run(*args, "--out", str(tmp_path / "b")).stdout)
+    first = json.loads(hil(*args, "--out", str(tmp_path / "a")).stdout)
+    second = json.loads(hil(*args, "--out", str(tmp_path / "b")).stdout)
     assert first["points"] == second["points"]
 
 
@@ -49,16 +44,15 @@ def test_same_seed_same_result(tmp_path):
     ],
 )
 def test_bad_arguments_are_clear_errors(args, message, tmp_path):
-    result = run(*args, "--out", str(tmp_path))
+    result = hil(*args, "--out", str(tmp_path))
     assert result.returncode == 2
     assert message in result.stderr
     assert "Traceback" not in result.stderr
 
 
 def test_ctrl_c_keeps_finished_points_and_leaves_no_workers(tmp_path):
-    proc = subprocess.Popen([*HIL, "link", "turbo", "--snr-db", "0:1.2:0.1", "--max-frames", "400",
-                             "--min-errors", "1000000", "--out", str(tmp_path)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = hil_popen("link", "turbo", "--snr-db", "0:1.2:0.1", "--max-frames", "400", "--min-errors", "1000000",
+                     "--out", tmp_path, start_new_session=True)
     csv_path = tmp_path / "turbo.csv"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and (not csv_path.exists() or len(csv_path.read_text().splitlines()) < 2):
@@ -72,6 +66,4 @@ def test_ctrl_c_keeps_finished_points_and_leaves_no_workers(tmp_path):
     saved = json.loads((tmp_path / "turbo.json").read_text())
     assert saved["complete"] is False and len(saved["points"]) == len(rows)
     # No worker process of that run survives it.
-    time.sleep(0.5)
-    survivors = subprocess.run(["pgrep", "-g", str(proc.pid)], capture_output=True, text=True).stdout.split()
-    assert survivors == []
+    assert wait_until_gone("-g", str(proc.pid)) == []

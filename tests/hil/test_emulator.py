@@ -419,6 +419,8 @@ def test_process_stop_event_and_paced_mode(tmp_path):
     s = scenario([0, 50], duration_ms=1_000_000, run={"mode": "paced"})
     with Emulator(s, tmp_path) as emu, EmulatorFrontEnd(1, emu.address) as n1, EmulatorFrontEnd(2, emu.address) as n2:
         for k in range(20):
+            if k == 10:
+                time.sleep(0.03)  # the vehicles stall: RX_10 is ready >= 29 ms after its deadline t0 + 11 ms
             n1.transmit(k, None, 23.0)
             n2.transmit(k, None, 23.0)
             n1.receive(k, RX_TIMEOUT_S)
@@ -427,7 +429,9 @@ def test_process_stop_event_and_paced_mode(tmp_path):
         assert emu.join() == EXIT_OK
     res = emu.results()
     assert res["status"] == "stopped" and res["mode"] == "paced" and res["subframes_completed"] == 20
-    assert isinstance(res["late_subframes"], int) and res["worst_lateness_ms"] >= 0.0
+    # Deadlines do not move after a stall (lateness is never absorbed), so subframes 10-19 are all late,
+    # whatever the load (a loaded machine can only make more of them late, never fewer).
+    assert res["late_subframes"] >= 10 and res["worst_lateness_ms"] >= 29.0
 
 
 def test_emulator_main_bad_scenario_names_the_key(tmp_path, capsys):
@@ -440,6 +444,7 @@ def test_emulator_main_bad_scenario_names_the_key(tmp_path, capsys):
     assert "radio.tx_power_dbm" in capsys.readouterr().err
 
 
+@pytest.mark.processes
 def test_sigint_stops_the_process_with_130_and_writes_results(tmp_path):
     import signal
     import subprocess

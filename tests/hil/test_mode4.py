@@ -1,10 +1,9 @@
 """The Mode 4 MAC over the real testbed: twelve vehicles within 90 m, 190-byte packets every 100 ms
 scheduled by sensing-based SPS, against the same vehicles picking resources at random."""
-import json
-import subprocess
-import sys
+import pytest
+from conftest import hil_run
 
-HIL = [sys.executable, "-m", "hil.cli"]
+pytestmark = pytest.mark.processes
 
 
 def scenario(path, sensing: bool):
@@ -21,10 +20,8 @@ def test_sensing_cuts_collisions_against_random_selection(tmp_path):
     losses = {}
     for sensing in (True, False):
         out = tmp_path / f"sensing-{sensing}"
-        result = subprocess.run([*HIL, "run", str(scenario(tmp_path / f"{sensing}.toml", sensing)), "--out", str(out)],
-                                capture_output=True, text=True, timeout=600)
+        result, metrics = hil_run(scenario(tmp_path / f"{sensing}.toml", sensing), out)
         assert result.returncode == 0, result.stdout + result.stderr
-        metrics = json.loads((out / "metrics.json").read_text())
         assert metrics["transmissions"] >= 12 * 29  # every packet found a resource
         losses[sensing] = metrics["losses"]
     # Random selection over 2 subchannels x 100 subframes collides ~5 % of the time per packet and

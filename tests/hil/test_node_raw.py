@@ -6,11 +6,14 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from node.traffic import parse_payload
 from radio.iq import RawReqClient
 from radio.sidelink.pool import PAPER_POOL
 from radio.sidelink.receiver import SidelinkReceiver
+
+pytestmark = pytest.mark.processes
 
 
 def test_vehicle_process_over_raw_zmq(tmp_path):

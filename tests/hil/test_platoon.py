@@ -1,22 +1,19 @@
 """The platoon application end to end over real processes: SUMO bridge, emulator, two vehicles with
 the Mode 4 MAC, parallel communications or the 10 ms baseline, CACC at the leader."""
-import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from conftest import hil_run
 
-HIL = [sys.executable, "-m", "hil.cli"]
+pytestmark = pytest.mark.processes
 SDR2 = Path(__file__).resolve().parents[2] / "scenarios" / "sdr2.toml"
 
 
 def run(tmp_path, mode):
     out = tmp_path / mode
-    result = subprocess.run([*HIL, "run", str(SDR2), "--out", str(out), "--set", "run.duration_ms=1200",
-                             "--set", f"app.mode={mode}"], capture_output=True, text=True, timeout=600)
+    result, metrics = hil_run(SDR2, out, "--set", "run.duration_ms=1200", "--set", f"app.mode={mode}")
     assert result.returncode == 0, result.stdout + result.stderr
-    return json.loads((out / "metrics.json").read_text()), result.stdout
+    return metrics, result.stdout
 
 
 @pytest.fixture(scope="module")
@@ -50,10 +47,8 @@ def test_timestamps_keep_both_ends_aligned_under_processing_latency(tmp_path):
     aligned = {}
     for timestamps in ("true", "false"):
         out = tmp_path / timestamps
-        result = subprocess.run([*HIL, "run", str(SDR2), "--out", str(out), "--set", "run.duration_ms=1500",
-                                 "--set", "vehicles[1].processing_latency_ms=5",
-                                 "--set", f"predictive.timestamps={timestamps}"], capture_output=True, text=True,
-                                timeout=600)
+        result, metrics = hil_run(SDR2, out, "--set", "run.duration_ms=1500", "--set",
+                                  "vehicles[1].processing_latency_ms=5", "--set", f"predictive.timestamps={timestamps}")
         assert result.returncode == 0, result.stdout + result.stderr
-        aligned[timestamps] = json.loads((out / "metrics.json").read_text())["status"]["followers"]["2"]["aligned_fraction"]
+        aligned[timestamps] = metrics["status"]["followers"]["2"]["aligned_fraction"]
     assert aligned["true"] > 0.7 and aligned["false"] < 0.3

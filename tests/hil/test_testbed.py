@@ -4,16 +4,14 @@ import json
 import math
 import os
 import signal
-import subprocess
-import sys
-import time
-from pathlib import Path
 
+import pytest
+from conftest import hil_popen, hil_run, vehicle_pid, wait_for_file, wait_until_gone
 
 from radio.channel.link import noise_power_dbm
 from radio.channel.pathloss import get_path_loss_model
 
-HIL = [sys.executable, "-m", "hil.cli"]
+pytestmark = pytest.mark.processes
 
 
 def vehicle(vid, x, offset=None, subchannel=-1, period=10, extra=""):
@@ -29,13 +27,6 @@ def scenario(tmp_path, body, duration=200, channel='shadowing = false\nfading = 
     path.write_text(f'name = "t"\n[run]\nduration_ms = {duration}\npeer_timeout_s = 20.0\n[channel]\n{channel}\n'
                     f"[traffic]\nperiod_ms = 10\npayload_bytes = 300\nmcs = 10\n{body}")
     return path
-
-
-def hil_run(path, out, *extra, timeout=300):
-    result = subprocess.run([*HIL, "run", str(path), "--out", str(out), *extra], capture_output=True, text=True,
-                            timeout=timeout)
-    metrics = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").exists() else None
-    return result, metrics
 
 
 def receptions(out, vid):
@@ -113,24 +104,15 @@ def test_same_seed_same_logs_bit_for_bit(tmp_path):
 def test_killing_a_vehicle_ends_the_run_cleanly_with_partial_results(tmp_path):
     path = scenario(tmp_path, vehicle(1, 0, offset=0) + vehicle(2, 50, offset=5), duration=100_000)
     out = tmp_path / "run"
-    proc = subprocess.Popen([*HIL, "run", str(path), "--out", str(out)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    log = out / "vehicle-2.csv"
-    while time.monotonic() < deadline and not (log.exists() and log.stat().st_size > 2000):
-        time.sleep(0.2)
-    pids = subprocess.run(["pgrep", "-f", "--", "--id 2 --emulator"], capture_output=True, text=True).stdout.split()
-    mine = [int(p) for p in pids if str(out) in Path(f"/proc/{p}/cmdline").read_text(errors="ignore").replace("\0", " ")]
-    assert mine, "vehicle 2 process not found"
-    os.kill(mine[0], signal.SIGKILL)
+    proc = hil_popen("run", path, "--out", out)
+    wait_for_file(out / "vehicle-2.csv", min_bytes=2000)
+    os.kill(vehicle_pid(out, 2), signal.SIGKILL)
     out_text, err = proc.communicate(timeout=60)
     assert proc.returncode != 0
     assert "vehicle 2" in out_text + err
     metrics = json.loads((out / "metrics.json").read_text())
     assert not metrics["complete"] and metrics["transmissions"] > 0
-    time.sleep(0.5)
-    left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True).stdout.split()
-    assert left == []
+    assert wait_until_gone("-f", str(out)) == []
 
 
 def test_bad_scenario_is_a_clear_error(tmp_path):
@@ -142,12 +124,8 @@ def test_bad_scenario_is_a_clear_error(tmp_path):
 def test_ctrl_c_stops_every_process_and_keeps_results(tmp_path):
     path = scenario(tmp_path, vehicle(1, 0, offset=0) + vehicle(2, 50, offset=5), duration=100_000)
     out = tmp_path / "run"
-    proc = subprocess.Popen([*HIL, "run", str(path), "--out", str(out)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
-    deadline = time.monotonic() + 120
-    log = out / "vehicle-2.csv"
-    while time.monotonic() < deadline and not (log.exists() and log.stat().st_size > 2000):
-        time.sleep(0.2)
+    proc = hil_popen("run", path, "--out", out, start_new_session=True)
+    wait_for_file(out / "vehicle-2.csv", min_bytes=2000)
     os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the whole process group
     out_text, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, out_text + err
@@ -155,5 +133,4 @@ def test_ctrl_c_stops_every_process_and_keeps_results(tmp_path):
     metrics = json.loads((out / "metrics.json").read_text())
     assert not metrics["complete"] and metrics["prr"] == 1.0
     assert json.loads((out / "emulator.json").read_text())["subframes_completed"] > 0
-    time.sleep(0.5)
-    assert subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True).stdout.split() == []
+    assert wait_until_gone("-f", str(out)) == []

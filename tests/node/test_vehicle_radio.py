@@ -51,22 +51,30 @@ def test_warm_up_changes_no_state_and_the_first_vehicle_of_a_run_goes_alone(tmp_
     a.warm_up()
     assert all(np.array_equal(x, y) for x, y in zip(a.transmit(0), b.transmit(0)) if isinstance(x, np.ndarray))
 
-    # The first caller holds the lock while it warms up; a second process waits, then goes.
-    class Slow:
-        def warm_up(self):
-            time.sleep(0.5)
+    # The first caller holds the lock while it warms up; a second process waits, then goes. Each
+    # warm-up appends its start and end to a log: the order, not the clock, shows the waiting.
+    class Logged:
+        def __init__(self, name):
+            self.name = name
 
-    warm_up_one_at_first(Slow(), tmp_path)
+        def warm_up(self):
+            with (tmp_path / "order.log").open("a") as log:
+                log.write(f"start {self.name}\n")
+            time.sleep(0.3)
+            with (tmp_path / "order.log").open("a") as log:
+                log.write(f"end {self.name}\n")
+
+    warm_up_one_at_first(Logged("alone"), tmp_path)
     assert (tmp_path / WARM_DONE).exists()
     (tmp_path / WARM_DONE).unlink()
+    (tmp_path / "order.log").unlink()
     ctx = multiprocessing.get_context("fork")
-    first = ctx.Process(target=warm_up_one_at_first, args=(Slow(), tmp_path))
+    first = ctx.Process(target=warm_up_one_at_first, args=(Logged("first"), tmp_path))
     first.start()
-    while not (tmp_path / ".warm-up.lock").exists():
+    while not (tmp_path / "order.log").exists():  # the first holds the lock once it has started
         time.sleep(0.01)
-    time.sleep(0.1)
-    start = time.monotonic()
-    warm_up_one_at_first(Slow(), tmp_path)  # waits for the first, then warms itself
-    assert time.monotonic() - start >= 0.6
-    first.join(5)
+    warm_up_one_at_first(Logged("second"), tmp_path)  # waits for the first, then warms itself
+    first.join(30)
     assert first.exitcode == 0
+    assert (tmp_path / "order.log").read_text().split("\n") == ["start first", "end first", "start second",
+                                                                "end second", ""]

@@ -5,18 +5,17 @@ import json
 import math
 import os
 import signal
-import subprocess
-import sys
 import time
 
 import msgpack
 import numpy as np
 import pytest
+from conftest import hil, hil_popen, hil_run, vehicle_pid, wait_for_file, wait_until_gone
 
 from hil.launcher import free_tcp_address
 from sumo_bridge.protocol import BridgePeer, ProtocolError
 
-HIL = [sys.executable, "-m", "hil.cli"]
+pytestmark = pytest.mark.processes
 SUMO_PLATOON = """
 name = "t"
 [run]
@@ -54,16 +53,11 @@ def trajectory(run_dir):
     return {v: np.array(t) for v, t in by.items()}
 
 
-def hil_run(path, out, *extra, timeout=600):
-    return subprocess.run([*HIL, "run", str(path), "--out", str(out), *extra], capture_output=True, text=True,
-                          timeout=timeout)
-
-
 def test_follower_keeps_its_gap_through_the_leaders_profile(tmp_path):
     path = tmp_path / "platoon.toml"
     path.write_text(SUMO_PLATOON.format(duration=6000, every=10))
     out = tmp_path / "run"
-    result = hil_run(path, out)
+    result, _ = hil_run(path, out)
     assert result.returncode == 0, result.stdout + result.stderr
     bridge = json.loads((out / "bridge.json").read_text())
     assert bridge["status"] == "completed" and bridge["collisions"] == [] and bridge["rejected"] == {}
@@ -89,7 +83,7 @@ def test_same_scenario_same_trajectory_across_runs(tmp_path):
     path = tmp_path / "platoon.toml"
     path.write_text(SUMO_PLATOON.format(duration=800, every=1))
     for run in ("a", "b"):
-        result = hil_run(path, tmp_path / run)
+        result, _ = hil_run(path, tmp_path / run)
         assert result.returncode == 0, result.stdout + result.stderr
     a, b = ((tmp_path / run / "trajectory.csv").read_bytes() for run in ("a", "b"))
     assert a == b and a.count(b"\n") == 1 + 3 * 800
@@ -104,9 +98,8 @@ def bridge_process(tmp_path):
                     .replace('[[vehicles]]\nid = 3\ncontroller = "gap_keeping"\n', ""))
     state, command = free_tcp_address(), free_tcp_address()
     out = tmp_path / "bridge"
-    proc = subprocess.Popen([*HIL, "bridge", str(path), "--out", str(out), "--bridge-state", state,
-                             "--bridge-command", command, "--no-emulator"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = hil_popen("bridge", path, "--out", out, "--bridge-state", state, "--bridge-command", command,
+                     "--no-emulator")
     peers = [BridgePeer(state, command, f"node-{v}".encode()) for v in (1, 2)]
     yield proc, peers, out, command
     for p in peers:
@@ -213,7 +206,7 @@ def test_kinematic_formation_runs_end_to_end(tmp_path):
     path = tmp_path / "uav.toml"
     path.write_text(UAVS)
     out = tmp_path / "run"
-    result = hil_run(path, out)
+    result, _ = hil_run(path, out)
     assert result.returncode == 0, result.stdout + result.stderr
     rows = [r for r in csv.DictReader((out / "trajectory.csv").open()) if r["vehicle"] == "1"]
     z = np.array([float(r["z_m"]) for r in rows])
@@ -230,8 +223,7 @@ def test_gui_needs_a_display(tmp_path):
     path = tmp_path / "platoon.toml"
     path.write_text(SUMO_PLATOON.format(duration=100, every=10))
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    result = subprocess.run([*HIL, "run", str(path), "--gui", "--out", str(tmp_path / "run")], capture_output=True,
-                            text=True, env=env, timeout=60)
+    result = hil("run", path, "--gui", "--out", tmp_path / "run", env=env, timeout=60)
     assert result.returncode == 2 and "display" in result.stderr
 
 
@@ -240,15 +232,13 @@ def test_paced_bridge_keeps_the_wall_clock_and_counts_late_commands(tmp_path):
     path.write_text(SUMO_PLATOON.format(duration=500, every=1).replace('seed = 2', 'seed = 2\nmode = "paced"'))
     state, command = free_tcp_address(), free_tcp_address()
     out = tmp_path / "bridge"
-    proc = subprocess.Popen([*HIL, "bridge", str(path), "--out", str(out), "--bridge-state", state,
-                             "--bridge-command", command, "--no-emulator"], stderr=subprocess.PIPE, text=True)
+    proc = hil_popen("bridge", path, "--out", out, "--bridge-state", state, "--bridge-command", command,
+                     "--no-emulator")
     peers = [BridgePeer(state, command, f"node-{v}".encode()) for v in (1, 2, 3)]
     try:
         for peer in peers:
             peer.handshake(60)
-        start = time.monotonic()
         _, err = proc.communicate(timeout=60)  # nobody commands: the bridge must not wait for them
-        elapsed = time.monotonic() - start
     finally:
         for peer in peers:
             peer.close()
@@ -256,26 +246,20 @@ def test_paced_bridge_keeps_the_wall_clock_and_counts_late_commands(tmp_path):
     summary = json.loads((out / "bridge.json").read_text())
     assert summary["steps_completed"] == 500 and summary["mode"] == "paced"
     assert summary["late_commands"] == 3 * 50  # every vehicle missed each of the 50 control steps
-    assert elapsed >= 0.45  # 500 steps of 1 ms against the wall clock
+    # Step k is taken no earlier than t0 + k ms, so 500 steps span at least 499 ms of the bridge's own
+    # clock, however loaded the machine (a lockstep bridge runs ~10,000 steps/s).
+    assert summary["steps_per_s"] <= 500 / 0.499
 
 
 def test_a_dead_vehicle_ends_a_sumo_run_with_no_process_left(tmp_path):
     path = tmp_path / "platoon.toml"
     path.write_text(SUMO_PLATOON.format(duration=100_000, every=10))
     out = tmp_path / "run"
-    proc = subprocess.Popen([*HIL, "run", str(path), "--out", str(out)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and not ((out / "trajectory.csv").exists()
-                                               and (out / "trajectory.csv").stat().st_size > 5000):
-        time.sleep(0.2)
-    pids = subprocess.run(["pgrep", "-f", "--", "--id 3 --emulator"], capture_output=True, text=True).stdout.split()
-    mine = [int(p) for p in pids if str(out) in open(f"/proc/{p}/cmdline").read().replace("\0", " ")]
-    assert mine, "vehicle 3 process not found"
-    os.kill(mine[0], signal.SIGKILL)
+    proc = hil_popen("run", path, "--out", out)
+    wait_for_file(out / "trajectory.csv", min_bytes=5000)
+    os.kill(vehicle_pid(out, 3), signal.SIGKILL)
     out_text, err = proc.communicate(timeout=60)
     assert proc.returncode != 0 and "vehicle 3" in out_text + err
     assert json.loads((out / "bridge.json").read_text())["steps_completed"] > 0
     assert not json.loads((out / "metrics.json").read_text())["complete"]
-    time.sleep(0.5)
-    assert subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True).stdout.split() == []
+    assert wait_until_gone("-f", str(out)) == []

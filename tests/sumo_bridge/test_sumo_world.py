@@ -211,6 +211,7 @@ def test_a_vehicle_crossing_onto_the_next_edge_finds_its_front(tmp_path, world_o
     assert state.gap_m[1] == pytest.approx(state.position_m[0, 0] - 5.0 - state.position_m[1, 0], abs=1e-6)
 
 
+@pytest.mark.processes
 def test_attach_to_a_sumo_already_running_elsewhere(tmp_path, world_of):
     """interface = "traci" with traci_host: the bridge drives a SUMO it did not start (here a child
     `sumo --remote-port`, loaded with the same platoon), through the same code path."""

@@ -51,7 +51,7 @@ def _gnuradio_missing() -> str | None:
 
 
 _MISSING = _gnuradio_missing()
-pytestmark = pytest.mark.skipif(_MISSING is not None, reason=str(_MISSING))
+pytestmark = [pytest.mark.processes, pytest.mark.skipif(_MISSING is not None, reason=str(_MISSING))]
 
 # Vehicle A's subframes: packets with distinct payloads on both subchannels, silent subframes between.
 PLAN = [
