@@ -128,6 +128,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -143,17 +144,21 @@ import numpy as np
 from hil.scenario import Scenario, ScenarioError, VehicleConfig, load
 from radio.channel.fading import FadingChannel, doppler_hz
 from radio.channel.link import (
+    FILTER_SAFE_AMPLITUDE,
+    PEAK_MARGIN_DB,
     LinkPath,
     amplitude_gain,
     cfo_hz,
     dbm_to_mw,
+    mean_and_peak_mw,
     noise_power_dbm,
     SPEED_OF_LIGHT_MPS,
-    power_scale,
 )
 from radio.channel.pathloss import get_path_loss_model
 from radio.channel.shadowing import ShadowingField
 from radio.iq.frontend import routing_id, spin_until_readable
+from radio.iq.native import max_message_bytes
+from radio.iq.rejections import RejectionLog
 from radio.numerology import numerology_for_bandwidth
 
 __all__ = [
@@ -262,6 +267,9 @@ class EmulatorCore:
         self._paths: dict[tuple[int, int], LinkPath] = {}
         self.last_active_links = 0
         self.last_transmitters = 0
+        # What a transmitter may put on air: no sample above the scenario's power + PEAK_MARGIN_DB.
+        self.max_peak_dbm = float(scenario.radio.tx_power_dbm) + PEAK_MARGIN_DB
+        self.last_rejected: list[tuple[int, str, str]] = []  # (node, reason, why) muted in the last step
 
     # -- input checks -------------------------------------------------------------------------------
     def _check_array(self, value, what: str) -> np.ndarray:
@@ -299,13 +307,35 @@ class EmulatorCore:
             if not np.issubdtype(x.dtype, np.complexfloating):
                 raise ValueError(f"transmissions[{node}]: samples must be complex, got dtype {x.dtype}")
             x = np.ascontiguousarray(x, np.complex64)
-            try:
-                scale = power_scale(x, power, self.numerology)
-            except ValueError:  # all zeros before the guard symbol: on air (half duplex) but radiating nothing
-                x, scale = None, 0.0
+            x, scale = self._bounded(node, x, power)
             out.append((self.index[node], x, power, scale))
         out.sort(key=lambda t: t[0])
         return out
+
+    def _bounded(self, node: int, x: np.ndarray, power_dbm: float) -> tuple[np.ndarray | None, float]:
+        """(samples, amplitude scale to power_dbm) of one transmitter, within what it may put on air.
+
+        A subframe whose highest sample, brought to its power, is more than PEAK_MARGIN_DB above the
+        scenario's transmit power (a quiet allocation with a huge guard symbol, a power spike) would
+        overflow the float32 sums here and at the receivers: it is muted (on air, so half duplex, but
+        radiating nothing) and the reason is kept in `last_rejected` for the process to count. Samples
+        too large for the float32 filters are brought to their power first (in float64).
+        """
+        mean_mw, peak_mw = mean_and_peak_mw(x, self.numerology)
+        if mean_mw <= 0.0:
+            if peak_mw > 0.0:  # nothing before the guard symbol, something in it: its scale is infinite
+                self.last_rejected.append((node, "on_air:peak", "radiates only in the guard symbol"))
+            return None, 0.0  # all zeros: on air (half duplex) but radiating nothing
+        scale = math.sqrt(float(dbm_to_mw(power_dbm)) / mean_mw)
+        peak_dbm = 10.0 * math.log10(peak_mw) + 20.0 * math.log10(scale)
+        if peak_dbm > self.max_peak_dbm:
+            self.last_rejected.append((node, "on_air:peak", f"a sample at {peak_dbm:.1f} dBm, above the "
+                                       f"{self.max_peak_dbm:g} dBm bound (tx power + {PEAK_MARGIN_DB:g} dB)"))
+            return None, 0.0
+        if math.sqrt(peak_mw) > FILTER_SAFE_AMPLITUDE:
+            x = (x.astype(np.complex128) * scale).astype(np.complex64)
+            scale = 1.0
+        return x, scale
 
     def prepare(self) -> None:
         """Draw the noise bank (~150 ms) and load the compiled link kernels now rather than in the first
@@ -317,7 +347,7 @@ class EmulatorCore:
         self._noise_bank = rng.standard_normal(2 * NOISE_BANK_SAMPLES, dtype=np.float32).view(np.complex64)
         silence = np.zeros(self.n_samples, np.complex64)
         LinkPath(1.0, self.sample_rate_hz).add_to(silence.copy(), silence, 1.5, 0, 1.0)
-        power_scale(silence + 1, 0.0, self.numerology)
+        mean_and_peak_mw(silence + 1, self.numerology)
         if self.shadowing is not None:
             ShadowingField(1.0, 10.0, 0).update(np.zeros((2, 3)), np.array([[0, 1]]))
         if self.scenario.channel.fading != "none":
@@ -384,6 +414,7 @@ class EmulatorCore:
                 self._start_velocities = self._check_array(velocities, "velocities")
             else:
                 self._start_velocities = np.array([v.velocity_mps for v in self.scenario.vehicles], float)
+        self.last_rejected = []
         on_air = self._on_air(transmissions)
         self.last_transmitters = len(on_air)
         self.last_active_links = 0
@@ -497,7 +528,8 @@ class _EmulatorProcess:
         self.routing_ids = {node: routing_id(node) for node in self.ids}
         self.by_routing_id = {rid: node for node, rid in self.routing_ids.items()}
         self.spin_s = scenario.spin_wait_s()
-        self.rejected: dict[str, int] = {}
+        self._rejections = RejectionLog(self._log)
+        self.rejected = self._rejections.counts  # {reason: n}, exact; the log lines are rate-limited
         self.send_failures = 0
         self.completed = 0
         self.loop_started: float | None = None
@@ -505,7 +537,10 @@ class _EmulatorProcess:
         self.late = 0
         self.worst_late_s = 0.0
         self.missing: list[int] = []
-        self.step_us: list[float] = []
+        # Step cost as running figures, not a per-subframe list (that grew ~114 MB per simulated hour).
+        self.step_total_us = 0.0
+        self.step_max_us = 0.0
+        self.step_count = 0
         self.idle_us = 0.0
         self.idle_count = 0
         self.busy_us = 0.0
@@ -527,8 +562,7 @@ class _EmulatorProcess:
         print(f"emulator: {message}", file=sys.stderr, flush=True)
 
     def _reject(self, reason: str, message: str) -> None:
-        self.rejected[reason] = self.rejected.get(reason, 0) + 1
-        self._log(message)
+        self._rejections(reason, message)
 
     # -- socket -------------------------------------------------------------------------------------
     def bind(self, address: str) -> None:
@@ -537,6 +571,9 @@ class _EmulatorProcess:
         self.socket = self.context.socket(zmq.ROUTER)
         self.socket.setsockopt(zmq.LINGER, 0)
         self.socket.setsockopt(zmq.ROUTER_MANDATORY, 1)  # a reply to a vanished node is an error, not a silent drop
+        # No frame bigger than a subframe's samples: zmq drops the connection of a peer that sends one
+        # (two 256 MB frames took the emulator from 207 to 725 MB; a crafted length reserved 9 GB).
+        self.socket.setsockopt(zmq.MAXMSGSIZE, max_message_bytes(self.core.n_samples))
         if not _is_loopback(address):
             self._log(f"warning: binding {address}, which is not a loopback address: reachable from the network")
         try:
@@ -690,7 +727,12 @@ class _EmulatorProcess:
             sample_rate_hz=self.core.sample_rate_hz, center_frequency_hz=self.core.carrier_hz,
             tx_power_dbm=0.0, noise_power_dbm=reception.noise_power_dbm,
         )
-        frames = encode(header, reception.samples)
+        try:
+            frames = encode(header, reception.samples)
+        except ValueError as exc:  # never put a bad message on air: the receiver gets IDLE instead
+            self._reject("rx:not_finite", f"RX for node {node} at subframe {k} not sent: {exc}; sent IDLE")
+            header = dataclasses.replace(header, flags=IDLE)
+            frames = encode(header, None)
         try:
             # copy=True: zero-copy sends hand each buffer to pyzmq's garbage-collector thread, whose
             # wake-ups and GIL grabs made a 245 kB send take 114 µs (median; p90 630 µs) in a 3-vehicle
@@ -701,7 +743,9 @@ class _EmulatorProcess:
             self._log(f"could not send RX for subframe {k} to node {node}: {exc}")
 
     def _count_cost(self, cost_us: float) -> None:
-        self.step_us.append(cost_us)
+        self.step_total_us += cost_us
+        self.step_max_us = max(self.step_max_us, cost_us)
+        self.step_count += 1
         if self.core.last_active_links:
             self.busy_us += cost_us
             self.busy_count += 1
@@ -747,6 +791,8 @@ class _EmulatorProcess:
                 self._write_occupancy(k, sorted(transmissions))
             t_start = time.perf_counter()
             answers = self.core.receptions(k, transmissions, positions, velocities)
+            for node, reason, why in self.core.last_rejected:
+                self._reject(reason, f"muted TX from node {node} at subframe {k}: field 'samples': {why}")
             if paced:
                 ready = list(answers)
                 cost = time.perf_counter() - t_start
@@ -775,7 +821,6 @@ class _EmulatorProcess:
                 print(f"progress {self.completed}", flush=True)
 
     def results(self, code: int, status: str, message: str) -> dict:
-        steps = np.array(self.step_us) if self.step_us else np.zeros(0)
         run = self.scenario.run
 
         def mean(total, count):
@@ -802,8 +847,8 @@ class _EmulatorProcess:
             "send_failures": self.send_failures,
             "noise_power_dbm": self.core.noise_power_dbm,
             "cost": {
-                "mean_us_per_subframe": float(steps.mean()) if steps.size else None,
-                "max_us_per_subframe": float(steps.max()) if steps.size else None,
+                "mean_us_per_subframe": mean(self.step_total_us, self.step_count),
+                "max_us_per_subframe": self.step_max_us if self.step_count else None,
                 "idle_subframes": self.idle_count,
                 "mean_us_per_idle_subframe": mean(self.idle_us, self.idle_count),
                 "subframes_with_links": self.busy_count,

@@ -66,6 +66,9 @@ __all__ = [
     "mean_power_dbm",
     "power_scale",
     "scale_to_power",
+    "PEAK_MARGIN_DB",
+    "FILTER_SAFE_AMPLITUDE",
+    "mean_and_peak_mw",
 ]
 
 SPEED_OF_LIGHT_MPS = 299_792_458.0
@@ -79,6 +82,14 @@ _CFO_BLOCK = 256
 _FIR_BLOCK = 1024
 _UNIT_TAP = np.ones(1, np.float32)
 _MIN_LINK_HISTORY = 64
+# What a transmitter may put on air (the emulator's bound): no sample's power more than this above the
+# scenario's transmit power. SC-FDMA's peak-to-average power is ~8-10 dB (a 64QAM subframe's highest
+# sample is ~11 dB above its mean); 30 dB leaves room for any real waveform and keeps every sum of
+# links, and a receiver's |x|^2, far inside float32.
+PEAK_MARGIN_DB = 30.0
+# Raw samples above this magnitude are brought to their power before the float32 filters (delay taps,
+# fading gains), whose sums of products would overflow near float32's maximum (3.4e38).
+FILTER_SAFE_AMPLITUDE = 1e15
 
 
 def _as_iq(x, what: str = "x") -> np.ndarray:
@@ -455,6 +466,33 @@ def _sum_squares(v):
     for q in range(v.size):
         total += np.float64(v[q]) * v[q]
     return total
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _mean_and_peak(v, n_active):
+    # (sum over the first n_active complex samples of |x|^2, max over all of |x|^2), in float64 so that
+    # samples near float32's maximum neither overflow nor lose the comparison.
+    total = 0.0
+    peak = 0.0
+    for q in range(v.size // 2):
+        p = np.float64(v[2 * q]) * v[2 * q] + np.float64(v[2 * q + 1]) * v[2 * q + 1]
+        if q < n_active:
+            total += p
+        if p > peak:
+            peak = p
+    return total, peak
+
+
+def mean_and_peak_mw(x, numerology: Numerology | None = NUMEROLOGY_20MHZ) -> tuple[float, float]:
+    """(mean |x|^2 over the transmitted part before the guard symbol, max |x|^2 over every sample), in mW.
+
+    One pass in float64: the emulator's check of what a transmitter puts on air (`PEAK_MARGIN_DB`).
+    """
+    arr, n = _active(x, numerology)
+    if arr.size == 0:
+        raise ValueError("x has no samples")
+    total, peak = _mean_and_peak(arr.view(np.float32), n)
+    return total / n, peak
 
 
 def mean_power_dbm(x, numerology: Numerology | None = NUMEROLOGY_20MHZ) -> float:

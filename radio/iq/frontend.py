@@ -39,6 +39,7 @@ from radio.iq.native import (
     StaleSubframeError,
     decode,
     encode,
+    max_message_bytes,
 )
 from radio.iq.raw import RawRepServer, RawReqClient
 from radio.numerology import NUMEROLOGY_20MHZ, Numerology
@@ -152,6 +153,7 @@ class EmulatorFrontEnd:
         # pile up 245 MB of TX for an emulator that is gone instead of saying so.
         self._socket.setsockopt(zmq.SNDHWM, SEND_QUEUE_MESSAGES)
         self._socket.setsockopt(zmq.RCVHWM, SEND_QUEUE_MESSAGES)
+        self._socket.setsockopt(zmq.MAXMSGSIZE, max_message_bytes(self.samples_per_subframe))
         self._closed = False
         try:
             self._socket.connect(address)

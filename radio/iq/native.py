@@ -40,6 +40,8 @@ KNOWN_FLAGS = SILENT | IDLE
 SAMPLE_DTYPE = np.dtype("<c8")
 BYTES_PER_SAMPLE = SAMPLE_DTYPE.itemsize
 
+# Far more than the header's nine fields take in msgpack (~170 bytes); the frame limit's slack.
+MAX_HEADER_BYTES = 1024
 _INT_FIELDS = ("version", "node", "subframe", "flags", "n_samples")
 _FLOAT_FIELDS = ("sample_rate_hz", "center_frequency_hz", "tx_power_dbm")
 _OPTIONAL_FLOAT_FIELDS = ("noise_power_dbm",)
@@ -163,6 +165,8 @@ def encode(header: IqHeader, samples: np.ndarray | None) -> list:
         x = _as_samples(samples)
         if x.size == 0:
             raise ValueError("samples is empty: send SILENT instead")
+        if not all_finite(x):  # the check the peer's decoder makes: never put NaN or inf on the wire
+            raise ValueError("samples contain NaN or inf")
         payload = memoryview(x.view(np.uint8))
         n = x.size
     if header.n_samples not in (0, n):
@@ -171,6 +175,12 @@ def encode(header: IqHeader, samples: np.ndarray | None) -> list:
     m["n_samples"] = n
     _check_map(m, None)  # the same rules as the peer's decoder
     return [msgpack.packb(m, use_bin_type=True), payload]
+
+
+def max_message_bytes(n_samples: int) -> int:
+    """The largest frame a peer may send in this format for subframes of n_samples: every socket's
+    zmq.MAXMSGSIZE (zmq drops a connection whose peer sends a bigger frame, before buffering it)."""
+    return max(int(n_samples), 0) * BYTES_PER_SAMPLE + MAX_HEADER_BYTES
 
 
 def _fail(message: str, field: str | None, node: int | None) -> None:

@@ -33,13 +33,16 @@ import time
 import numpy as np
 import zmq
 
-from radio.iq.native import BYTES_PER_SAMPLE, SAMPLE_DTYPE, FrontEndTimeout, IqFormatError, all_finite
+from radio.iq.native import (BYTES_PER_SAMPLE, SAMPLE_DTYPE, FrontEndTimeout, IqFormatError, all_finite,
+                             max_message_bytes)
 from radio.numerology import NUMEROLOGY_20MHZ
 
 SAMPLES_PER_SUBFRAME = NUMEROLOGY_20MHZ.samples_per_subframe
 COUNT_REQUEST_BYTES = 4  # GNU Radio REQ Source: uint32 LE item count
 SUBFRAME_REQUEST_BYTES = 1  # srsRAN rx: one dummy byte
 DEFAULT_MAX_BUFFERED_SUBFRAMES = 64
+MAX_REPLY_SUBFRAMES = 4  # the REQ side's frame limit, in subframes of samples
+MAX_REQUEST_BYTES = 64  # the REP side's frame limit (zmq.MAXMSGSIZE): a request is 1 or 4 bytes
 GNURADIO_TAG_MAGIC = b"\xf0\x5f\x01"  # gr-zeromq tag_headers.cc: uint16 0x5FF0 LE, version 1
 _POLL_MS = 20  # how often the server thread looks at its stop flag
 
@@ -49,7 +52,10 @@ def encode_raw(samples: np.ndarray) -> bytes:
     x = np.asarray(samples)
     if x.ndim != 1:
         raise ValueError(f"samples must be a 1-D array, got shape {x.shape}")
-    return np.ascontiguousarray(x, dtype=SAMPLE_DTYPE).tobytes()
+    x = np.ascontiguousarray(x, dtype=SAMPLE_DTYPE)
+    if not all_finite(x):  # the check decode_raw makes on the other side
+        raise ValueError("samples contain NaN or inf")
+    return x.tobytes()
 
 
 def decode_raw(frames: list, peer: str = "raw IQ peer") -> np.ndarray:
@@ -108,6 +114,7 @@ class RawRepServer:
         self._context = zmq.Context() if context is None else context
         self._socket = self._context.socket(zmq.REP)
         self._socket.setsockopt(zmq.LINGER, 0)
+        self._socket.setsockopt(zmq.MAXMSGSIZE, MAX_REQUEST_BYTES)  # requests are 1 or 4 bytes
         try:
             self._socket.bind(address)
         except zmq.ZMQError as exc:
@@ -279,6 +286,8 @@ class RawReqClient:
         self._context = zmq.Context() if context is None else context
         self._socket = self._context.socket(zmq.REQ)
         self._socket.setsockopt(zmq.LINGER, 0)
+        # A reply holds the samples asked for (GNU Radio), or srsRAN's whole block (about a subframe).
+        self._socket.setsockopt(zmq.MAXMSGSIZE, max_message_bytes(MAX_REPLY_SUBFRAMES * samples_per_subframe))
         try:
             self._socket.connect(address)
         except zmq.ZMQError as exc:

@@ -469,3 +469,56 @@ def test_sigint_stops_the_process_with_130_and_writes_results(tmp_path):
     res = json.loads((tmp_path / "emulator.json").read_text())
     assert res["status"] == "interrupted" and res["subframes_completed"] == 3
     assert "done 3" in out.split("\n") and "SIGINT" in err
+
+
+def test_process_mutes_an_overflowing_transmitter_and_bounds_what_it_takes(tmp_path, capsys):
+    """Issue 10, part 3: vehicle 1 puts a finite but overflowing subframe on air (quiet before the
+    guard symbol, 1e30 in it): vehicle 2 still gets finite samples or IDLE and the run goes on, the
+    mute counted as 'on_air:peak'. A stranger's 2,500 bad messages are all counted but logged a
+    bounded number of times, and a 40 MB frame (more than any subframe) is dropped by zmq before the
+    emulator buffers it, so it is never even counted."""
+    s = scenario([0, 50], duration_ms=3, shadowing=False)
+    quiet = np.full(N, 1e-20, np.complex64)
+    quiet[ACTIVE:] = 1e30
+    ctx = zmq.Context()
+    strangers = []
+    for rid in (b"node-99", b"node-98"):
+        sock = ctx.socket(zmq.DEALER)
+        sock.setsockopt(zmq.LINGER, 0)
+        sock.setsockopt(zmq.ROUTING_ID, rid)
+        strangers.append(sock)
+    try:
+        with Emulator(s, tmp_path) as emu, EmulatorFrontEnd(1, emu.address) as n1, EmulatorFrontEnd(2, emu.address) as n2:
+            small, big = strangers
+            big.connect(emu.address)
+            big.send_multipart([raw_tx(98, 0)[0], bytes(40 << 20)])
+            small.connect(emu.address)
+            for _ in range(2500):
+                small.send_multipart(raw_tx(99, 0))
+            err = ""
+            for _ in range(1200):  # until the emulator has read them all (it waits for TX_0 meanwhile)
+                err += capsys.readouterr().err
+                if "2000 'unknown_node'" in err or err.count("node-99") >= 2000:
+                    break
+                time.sleep(0.05)
+            n1.transmit(0, quiet, 23.0)
+            n2.transmit(0, None, 23.0)
+            assert n1.receive(0, RX_TIMEOUT_S).idle
+            r2 = n2.receive(0, RX_TIMEOUT_S)
+            assert r2.samples is None or np.isfinite(r2.samples.view(np.float32)).all()
+            for k in (1, 2):
+                n1.transmit(k, noise_like(k), 23.0)
+                n2.transmit(k, None, 23.0)
+                n1.receive(k, RX_TIMEOUT_S)
+                assert np.isfinite(n2.receive(k, RX_TIMEOUT_S).samples.view(np.float32)).all()
+            assert emu.join() == EXIT_OK
+    finally:
+        for sock in strangers:
+            sock.close(0)
+        ctx.term()
+    res = emu.results()
+    assert res["status"] == "completed" and res["subframes_completed"] == 3
+    assert res["rejected"] == {"on_air:peak": 1, "unknown_node": 2500}
+    err += capsys.readouterr().err
+    assert err.count("node-99") <= 12  # 10 in full, then every 1000th
+    assert "muted TX from node 1 at subframe 0: field 'samples'" in err
