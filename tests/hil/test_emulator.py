@@ -474,7 +474,7 @@ def test_sigint_stops_the_process_with_130_and_writes_results(tmp_path):
 def test_process_mutes_an_overflowing_transmitter_and_bounds_what_it_takes(tmp_path, capsys):
     """Issue 10, part 3: vehicle 1 puts a finite but overflowing subframe on air (quiet before the
     guard symbol, 1e30 in it): vehicle 2 still gets finite samples or IDLE and the run goes on, the
-    mute counted as 'on_air:peak'. A stranger's 2,500 bad messages are all counted but logged a
+    mute counted as 'on_air:peak'. A stranger's 3,000 bad messages are all counted but logged a
     bounded number of times, and a 40 MB frame (more than any subframe) is dropped by zmq before the
     emulator buffers it, so it is never even counted."""
     s = scenario([0, 50], duration_ms=3, shadowing=False)
@@ -493,12 +493,12 @@ def test_process_mutes_an_overflowing_transmitter_and_bounds_what_it_takes(tmp_p
             big.connect(emu.address)
             big.send_multipart([raw_tx(98, 0)[0], bytes(40 << 20)])
             small.connect(emu.address)
-            for _ in range(2500):
+            for _ in range(3000):
                 small.send_multipart(raw_tx(99, 0))
             err = ""
             for _ in range(1200):  # until the emulator has read them all (it waits for TX_0 meanwhile)
                 err += capsys.readouterr().err
-                if "2000 'unknown_node'" in err or err.count("node-99") >= 2000:
+                if "3000 'unknown_node'" in err or err.count("node-99") >= 3000:
                     break
                 time.sleep(0.05)
             n1.transmit(0, quiet, 23.0)
@@ -518,7 +518,7 @@ def test_process_mutes_an_overflowing_transmitter_and_bounds_what_it_takes(tmp_p
         ctx.term()
     res = emu.results()
     assert res["status"] == "completed" and res["subframes_completed"] == 3
-    assert res["rejected"] == {"on_air:peak": 1, "unknown_node": 2500}
+    assert res["rejected"] == {"on_air:peak": 1, "unknown_node": 3000}
     err += capsys.readouterr().err
-    assert err.count("node-99") <= 12  # 10 in full, then every 1000th
+    assert err.count("node-99") == 13  # 10 in full, then every 1000th
     assert "muted TX from node 1 at subframe 0: field 'samples'" in err
