@@ -121,7 +121,8 @@ scaling).
 
 stdout: `progress <k>` (k subframes done) every run.progress_every_ms subframes, `done <k>` at the end.
 
-Exit codes: 0 completed (or stopped by stop_event), 2 bad scenario or arguments, 3 a vehicle timed out,
+Exit codes: 0 completed (or stopped by stop_event), 1 crashed (an unexpected exception: status
+"crashed", the exception in the message and its traceback on stderr), 2 bad scenario or arguments, 3 a vehicle timed out,
 4 a vehicle lost lockstep, 5 the address cannot be bound, 130 SIGINT, 143 SIGTERM.
 """
 from __future__ import annotations
@@ -136,6 +137,7 @@ import signal
 import sys
 import threading
 import time
+import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -156,7 +158,7 @@ from radio.channel.link import (
 )
 from radio.channel.pathloss import get_path_loss_model
 from radio.channel.shadowing import ShadowingField
-from radio.iq.frontend import routing_id, spin_until_readable
+from radio.iq.frontend import routing_id, say, spin_until_readable
 from radio.iq.native import max_message_bytes
 from radio.iq.rejections import RejectionLog
 from radio.numerology import numerology_for_bandwidth
@@ -165,6 +167,7 @@ __all__ = [
     "DEFAULT_ADDRESS",
     "EXIT_BAD_SCENARIO",
     "EXIT_BIND_FAILED",
+    "EXIT_CRASHED",
     "EXIT_INTERRUPTED",
     "EXIT_LOCKSTEP_LOST",
     "EXIT_OK",
@@ -181,6 +184,7 @@ __all__ = [
 
 DEFAULT_ADDRESS = "tcp://127.0.0.1:5560"
 EXIT_OK = 0
+EXIT_CRASHED = 1
 EXIT_BAD_SCENARIO = 2
 EXIT_PEER_TIMEOUT = 3
 EXIT_LOCKSTEP_LOST = 4
@@ -581,7 +585,7 @@ class _EmulatorProcess:
         except zmq.ZMQError as exc:
             raise _Stop(EXIT_BIND_FAILED, "bind_failed", f"cannot bind {address!r}: {exc}") from None
         self.endpoint = self.socket.getsockopt_string(zmq.LAST_ENDPOINT)
-        print(f"listening {self.endpoint}", flush=True)
+        say(f"listening {self.endpoint}")
 
     def close(self) -> None:
         if self.bridge is not None:
@@ -818,7 +822,7 @@ class _EmulatorProcess:
             self._count_cost(cost * 1e6)
             self.completed = k + 1
             if self.completed % run.progress_every_ms == 0:
-                print(f"progress {self.completed}", flush=True)
+                say(f"progress {self.completed}")
 
     def results(self, code: int, status: str, message: str) -> dict:
         run = self.scenario.run
@@ -883,7 +887,7 @@ def run_emulator(scenario: Scenario, address: str = DEFAULT_ADDRESS, out_dir: st
         (out / "emulator.json").write_text(json.dumps(
             {"scenario": scenario.name, "status": "bad_scenario", "exit_code": EXIT_BAD_SCENARIO, "message": str(exc),
              "subframes_completed": 0}, indent=2))
-        print("done 0", flush=True)
+        say("done 0")
         return EXIT_BAD_SCENARIO
     proc = _EmulatorProcess(scenario, core, out, stop_event)
     if bridge is not None:
@@ -898,14 +902,20 @@ def run_emulator(scenario: Scenario, address: str = DEFAULT_ADDRESS, out_dir: st
 
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, on_signal)
-    code, status, message = EXIT_OK, "completed", f"completed {scenario.run.duration_ms} subframes"
+    # Success is set only where the loop returns: an exception nobody expected must not be reported as
+    # a completed run (it was, with exit code 0, for huge positions and for a broken stdout pipe).
+    code, status, message = EXIT_CRASHED, "crashed", "the emulator stopped before its loop ended"
     try:
         proc.bind(address)
         proc.loop()
+        code, status, message = EXIT_OK, "completed", f"completed {scenario.run.duration_ms} subframes"
     except _Stop as stop:
         code, status, message = stop.code, stop.status, stop.message
     except KeyboardInterrupt:
         code, status, message = EXIT_INTERRUPTED, "interrupted", f"SIGINT at subframe {proc.completed}"
+    except Exception as exc:  # a bug or a resource failure: said, written, and the exit code says it
+        traceback.print_exc()
+        code, status, message = EXIT_CRASHED, "crashed", f"{type(exc).__name__} at subframe {proc.completed}: {exc}"
     finally:
         # Results first, handlers back last: a second Ctrl-C while writing must not cut the results off.
         proc.close()
@@ -915,7 +925,7 @@ def run_emulator(scenario: Scenario, address: str = DEFAULT_ADDRESS, out_dir: st
         if proc.late:
             print(f"emulator: {proc.late} late subframe(s) in paced mode, worst {proc.worst_late_s * 1e3:.3f} ms late",
                   file=sys.stderr, flush=True)
-        print(f"done {proc.completed}", flush=True)
+        say(f"done {proc.completed}")
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return code

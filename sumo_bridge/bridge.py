@@ -19,7 +19,8 @@ keeps waiting for a valid one, so a peer that only sends bad commands ends the r
 
 Files in out_dir, written as the run goes: `trajectory.csv` (every vehicle every
 `trajectory_every_ms` steps), `bridge.json` (on every exit path: steps done, steps/s, collisions,
-rejected commands, late steps, status). Exit codes: 0 done, 3 a peer stopped answering, 4 the world
+rejected commands, late steps, status). Exit codes: 0 done, 1 crashed (an unexpected exception:
+status "crashed", its traceback on stderr), 3 a peer stopped answering, 4 the world
 (SUMO) failed, 5 cannot bind, 130 SIGINT, 143 SIGTERM.
 """
 from __future__ import annotations
@@ -36,8 +37,9 @@ from pathlib import Path
 from sumo_bridge.protocol import (ProtocolError, command_from_message, decode, encode_end, encode_error,
                                   encode_state, encode_sync)
 from sumo_bridge.world import World, WorldSpec, make_world
+from radio.iq.frontend import say
 
-EXIT_OK, EXIT_PEER_TIMEOUT, EXIT_WORLD_FAILED, EXIT_BIND_FAILED = 0, 3, 4, 5
+EXIT_OK, EXIT_CRASHED, EXIT_PEER_TIMEOUT, EXIT_WORLD_FAILED, EXIT_BIND_FAILED = 0, 1, 3, 4, 5
 EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143
 STARTUP_TIMEOUT_S = 120.0  # vehicles compile numba kernels on a cold cache before they say ready
 SYNC_EVERY_S = 0.02
@@ -78,6 +80,7 @@ class _BridgeProcess:
         self.vehicles = set(spec.ids)
         self.routing = {f"node-{v}".encode(): v for v in spec.ids}
         self.limits = {v.vehicle: v.accel_limits_mps2 for v in spec.vehicles}
+        self.profiled = {v.vehicle for v in spec.vehicles if v.profile is not None}
         self.peers = set(self.routing) | ({b"emulator"} if settings.emulator else set())
         self.signal_code: int | None = None
         self.completed = 0
@@ -109,7 +112,7 @@ class _BridgeProcess:
                 sock.bind(address)
             except self.zmq.ZMQError as exc:
                 raise _Stop(EXIT_BIND_FAILED, "bind_failed", f"cannot bind {address!r}: {exc}") from None
-        print(f"listening {self.settings.state_address} {self.settings.command_address}", flush=True)
+        say(f"listening {self.settings.state_address} {self.settings.command_address}")
 
     def check_stop(self) -> None:
         if self.signal_code is not None:
@@ -204,6 +207,10 @@ class _BridgeProcess:
                 self.reject(peer, "vehicle", f"field 'vehicle' is {command.vehicle}, but the routing id says "
                                              f"{self.routing.get(peer)}")
                 continue
+            problem = self.unacceptable(command)
+            if problem:  # the protocol's types, but not this vehicle's: the world would end the run
+                self.reject(peer, "accel_mps2", problem)
+                continue
             if command.k < k and paced:
                 continue  # a late command for a step already taken
             if (k < command.k <= k + MAX_EARLY_STEPS and command.k % self.settings.control_period_ms == 0
@@ -218,6 +225,20 @@ class _BridgeProcess:
             got[command.vehicle] = command.accel_mps2
             pending.discard(command.vehicle)
         return got
+
+    def unacceptable(self, command) -> str | None:
+        """Why the world cannot take this command for this vehicle (None: it can): a leader on its
+        profile takes none (nil), and SUMO takes one longitudinal number, not a vector."""
+        accel = command.accel_mps2
+        if accel is None:
+            return None
+        if command.vehicle in self.profiled:
+            return (f"field 'accel_mps2' is {accel!r}, but vehicle {command.vehicle} follows its leader profile: "
+                    "it takes no acceleration (send nil)")
+        if self.spec.kind == "sumo" and isinstance(accel, tuple):
+            return (f"field 'accel_mps2' is {list(accel)!r}: SUMO takes one longitudinal acceleration, "
+                    "not a vector")
+        return None
 
     def publish(self, state) -> None:
         self.check_stop()
@@ -262,7 +283,7 @@ class _BridgeProcess:
             self.publish(state)
             self.completed = k + 2
             if self.completed % 1000 == 0:
-                print(f"progress {self.completed}", flush=True)
+                say(f"progress {self.completed}")
         self.loop_s = time.monotonic() - self.t0
 
     def finish(self, code: int, status: str, message: str) -> None:
@@ -310,20 +331,27 @@ def run_bridge(spec: WorldSpec, settings: BridgeSettings, out_dir: str | Path) -
 
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, on_signal)
-    code, status, message = EXIT_OK, "completed", f"completed {settings.duration_ms} steps"
+    # Success only where the loop returns: an unexpected exception is no completed run.
+    code, status, message = EXIT_CRASHED, "crashed", "the bridge stopped before its loop ended"
     try:
         proc.run()
+        code, status, message = EXIT_OK, "completed", f"completed {settings.duration_ms} steps"
     except _Stop as stop:
         code, status, message = stop.code, stop.status, stop.message
     except (SumoError, SumoToolError) as exc:
         code, status, message = EXIT_WORLD_FAILED, "world_failed", str(exc)
     except KeyboardInterrupt:
         code, status, message = EXIT_INTERRUPTED, "interrupted", f"SIGINT at step {proc.completed}"
+    except Exception as exc:  # a bug or a resource failure: said, written, and the exit code says it
+        import traceback
+
+        traceback.print_exc()
+        code, status, message = EXIT_CRASHED, "crashed", f"{type(exc).__name__} at step {proc.completed}: {exc}"
     finally:
         if code != EXIT_OK:
             proc.log(f"{status}: {message}")
         proc.finish(code, status, message)
-        print(f"done {proc.completed}", flush=True)
+        say(f"done {proc.completed}")
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return code

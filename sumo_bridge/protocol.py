@@ -195,7 +195,7 @@ def command_from_message(message: dict, sender: str, vehicles, limits=None) -> C
     if value is None:
         return Command(k, vehicle, None)
     numbers = value if isinstance(value, list) else [value]
-    if len(numbers) not in (1, 3) or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in numbers):
+    if len(numbers) != (3 if isinstance(value, list) else 1) or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in numbers):
         raise ProtocolError(f"expected a number, three numbers or nil, got {value!r}", field="accel_mps2", sender=sender)
     if not all(math.isfinite(x) for x in numbers):
         raise ProtocolError(f"not finite: {value!r}", field="accel_mps2", sender=sender)

@@ -22,6 +22,7 @@ Addresses are ZMQ endpoints: loopback TCP by default, any tcp:// or ipc:// allow
 from __future__ import annotations
 
 import os
+import sys
 import time
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
@@ -87,6 +88,21 @@ class FrontEnd(Protocol):
 def routing_id(node_id: int) -> bytes:
     """The ZMQ routing id a node's DEALER uses towards the emulator's ROUTER."""
     return f"node-{node_id}".encode()
+
+
+def say(line: str) -> None:
+    """A progress line on stdout for the launcher; a reader that went away (broken pipe) is no reason
+    to stop the run: the results files still get written."""
+    try:
+        print(line, flush=True)
+    except (BrokenPipeError, ValueError):  # ValueError: stdout already closed
+        # Point stdout at /dev/null, or the interpreter's final flush fails again (exit code 120).
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(devnull, sys.stdout.fileno())
+        except (OSError, ValueError):
+            pass
+        os.close(devnull)
 
 
 def spin_until_readable(socket, seconds: float) -> bool:

@@ -91,3 +91,18 @@ def test_native_encode_refuses_what_decode_refuses():
     x[7] = np.nan
     with pytest.raises(ValueError, match="NaN or inf"):
         encode(IqHeader(node=1, subframe=0), x)
+
+
+def test_an_unexpected_exception_in_the_emulator_is_reported_as_a_crash(tmp_path, monkeypatch):
+    """emulator.json said completed / exit 0 when the process died of an exception nobody expected."""
+    from hil import emulator
+    from hil.launcher import free_tcp_address
+
+    def broken(self):
+        raise RuntimeError("injected fault")
+
+    monkeypatch.setattr(emulator.EmulatorCore, "prepare", broken)
+    code = emulator.run_emulator(scenario(2), free_tcp_address(), tmp_path)
+    result = json.loads((tmp_path / "emulator.json").read_text())
+    assert code == emulator.EXIT_CRASHED == result["exit_code"] == 1
+    assert result["status"] == "crashed" and "RuntimeError" in result["message"]

@@ -279,3 +279,50 @@ def test_a_dead_vehicle_ends_a_sumo_run_with_no_process_left(tmp_path):
     assert not json.loads((out / "metrics.json").read_text())["complete"]
     time.sleep(0.5)
     assert subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True).stdout.split() == []
+
+
+@pytest.mark.processes
+def test_commands_the_vehicle_cannot_take_are_errors_not_the_end_of_the_run(bridge_process):
+    """Issue 10, part 3: the protocol's types but not the vehicle's kind (a profile-driven leader
+    commanded 1.0, a SUMO follower commanded a 3-vector or a 1-vector) ended the run ('world_failed',
+    no reply); now each is answered with an error naming the field, and the run goes on."""
+    proc, (leader, follower), out, _ = bridge_process
+    for peer in (leader, follower):
+        peer.handshake(60)
+    follower.state(0, 60)
+    leader.command(0, 1, 1.0)
+    with pytest.raises(ProtocolError, match="follows its leader profile") as error:
+        leader.state(1, 10)
+    assert error.value.field == "accel_mps2"
+    leader.command(0, 1, None)
+    follower.command(0, 2, (1.0, 0.0, 0.0))
+    with pytest.raises(ProtocolError, match="SUMO takes one longitudinal acceleration"):
+        follower.state(1, 10)
+    follower._dealer.send(msgpack.packb({"v": 1, "type": "command", "k": 0, "vehicle": 2, "accel_mps2": [1.0]}))
+    with pytest.raises(ProtocolError, match="a number, three numbers or nil"):
+        follower.state(1, 10)
+    follower.command(0, 2, 1.0)
+    assert follower.state(1, 10).speed_mps[1] == pytest.approx(10.0 + 1.0e-3)
+    proc.send_signal(signal.SIGINT)
+    proc.communicate(timeout=30)
+    summary = json.loads((out / "bridge.json").read_text())
+    assert summary["status"] == "interrupted" and summary["rejected"] == {"accel_mps2": 3}
+
+
+def test_an_unexpected_exception_is_reported_as_a_crash(tmp_path, monkeypatch):
+    """bridge.json said completed / exit 0 when the loop died of an exception nobody expected."""
+    from sumo_bridge import bridge
+    from hil.scenario import load
+
+    def broken(*_):
+        raise RuntimeError("injected fault")
+
+    monkeypatch.setattr(bridge, "make_world", broken)
+    scenario = load({"world": {"kind": "kinematics"}, "platoons": [{"vehicles": [1, 2]}],
+                     "vehicles": [{"id": 1, "position_m": [10.0, 0.0, 1.5]}, {"id": 2}]})
+    settings = bridge.BridgeSettings(duration_ms=10, state_address=free_tcp_address(),
+                                     command_address=free_tcp_address(), emulator=False)
+    assert bridge.run_bridge(scenario.world_spec(), settings, tmp_path) == bridge.EXIT_CRASHED
+    summary = json.loads((tmp_path / "bridge.json").read_text())
+    assert summary["status"] == "crashed" and summary["exit_code"] == 1
+    assert "RuntimeError" in summary["message"] and "injected fault" in summary["message"]
