@@ -22,6 +22,7 @@ Addresses are ZMQ endpoints: loopback TCP by default, any tcp:// or ipc:// allow
 from __future__ import annotations
 
 import os
+import sys
 import time
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
@@ -39,6 +40,7 @@ from radio.iq.native import (
     StaleSubframeError,
     decode,
     encode,
+    max_message_bytes,
 )
 from radio.iq.raw import RawRepServer, RawReqClient
 from radio.numerology import NUMEROLOGY_20MHZ, Numerology
@@ -86,6 +88,21 @@ class FrontEnd(Protocol):
 def routing_id(node_id: int) -> bytes:
     """The ZMQ routing id a node's DEALER uses towards the emulator's ROUTER."""
     return f"node-{node_id}".encode()
+
+
+def say(line: str) -> None:
+    """A progress line on stdout for the launcher; a reader that went away (broken pipe) is no reason
+    to stop the run: the results files still get written."""
+    try:
+        print(line, flush=True)
+    except (BrokenPipeError, ValueError):  # ValueError: stdout already closed
+        # Point stdout at /dev/null, or the interpreter's final flush fails again (exit code 120).
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(devnull, sys.stdout.fileno())
+        except (OSError, ValueError):
+            pass
+        os.close(devnull)
 
 
 def spin_until_readable(socket, seconds: float) -> bool:
@@ -152,6 +169,7 @@ class EmulatorFrontEnd:
         # pile up 245 MB of TX for an emulator that is gone instead of saying so.
         self._socket.setsockopt(zmq.SNDHWM, SEND_QUEUE_MESSAGES)
         self._socket.setsockopt(zmq.RCVHWM, SEND_QUEUE_MESSAGES)
+        self._socket.setsockopt(zmq.MAXMSGSIZE, max_message_bytes(self.samples_per_subframe))
         self._closed = False
         try:
             self._socket.connect(address)
