@@ -74,7 +74,7 @@ def main() -> None:
                 for kind, body in split_frames(data):
                     for i, app in enumerate(apps):
                         if i != sender:
-                            app.on_frame(k, kind, body)
+                            app.on_frame(k, kind, body, apps[sender].vehicle_id)
         for app in apps:
             app.log_rows(k)
 

@@ -1,9 +1,10 @@
 """Run metrics from the vehicles' event logs: packet reception ratio by distance, losses by cause,
 channel occupancy.
 
-Every transmission (sender, subframe, subchannel, seq) is judged at every other vehicle: received; lost
-to half duplex (the receiver was itself on air in that subframe); lost to a collision (another vehicle
-transmitted on the same subchannel in the same subframe); or lost to the channel (path loss,
+Every transmission (sender, subframe, subchannels, seq) is judged at every other vehicle: received;
+lost to half duplex (the receiver was itself on air in that subframe); lost to a collision (another
+vehicle transmitted on any of the same subchannels in the same subframe: allocations of L_subCH
+subchannels overlap anywhere, not only in their first); or lost to the channel (path loss,
 shadowing, fading, noise). Causes are attributed in that order, so a collision loss is one where the
 overlap existed, whatever its strength.
 """
@@ -56,7 +57,7 @@ def compute_metrics(scenario, run_dir: Path, subframes_done: int | None = None) 
     logs = {node: _read_log(run_dir / f"vehicle-{node}.csv") for node in ids if (run_dir / f"vehicle-{node}.csv").exists()}
     for rows in logs.values():  # a vehicle stopped mid-subframe may not have logged what it received
         done = min([done] + [int(r["subframe"]) for r in rows if r["event"] == "end"])
-    transmissions = []  # (sender, subframe, subchannel, seq)
+    transmissions = []  # (sender, subframe, subchannel, seq, n_subchannels)
     received = set()  # (receiver, sender, seq)
     crc_failures = 0
     for node, rows in logs.items():
@@ -64,17 +65,18 @@ def compute_metrics(scenario, run_dir: Path, subframes_done: int | None = None) 
             if int(row["subframe"]) >= done:
                 continue
             if row["event"] == "tx":
-                transmissions.append((node, int(row["subframe"]), int(row["subchannel"]), int(row["seq"])))
+                transmissions.append((node, int(row["subframe"]), int(row["subchannel"]), int(row["seq"]),
+                                      int(row.get("n_subchannels") or 1)))  # logs before the column: one
             elif row["event"] == "rx":
                 received.add((node, int(row["peer"]), int(row["seq"])))
             elif row["event"] == "pssch_crc_fail":
                 crc_failures += 1
-    on_air = defaultdict(list)  # subframe -> [(sender, subchannel)]
-    for sender, k, sub, _ in transmissions:
-        on_air[k].append((sender, sub))
+    on_air = defaultdict(list)  # subframe -> [(sender, first subchannel, n_subchannels)]
+    for sender, k, sub, _, n in transmissions:
+        on_air[k].append((sender, sub, n))
     outcomes = {"received": 0, "half_duplex": 0, "collision": 0, "channel": 0}
     by_bin = defaultdict(lambda: [0, 0])  # bin -> [received, attempts]
-    for sender, k, sub, seq in transmissions:
+    for sender, k, sub, seq, n in transmissions:
         p_s = position(sender, k)
         for receiver in ids:
             if receiver == sender:
@@ -85,9 +87,9 @@ def compute_metrics(scenario, run_dir: Path, subframes_done: int | None = None) 
             if (receiver, sender, seq) in received:
                 outcomes["received"] += 1
                 by_bin[b][0] += 1
-            elif any(other == receiver for other, _ in on_air[k]):
+            elif any(other == receiver for other, _, _ in on_air[k]):
                 outcomes["half_duplex"] += 1
-            elif any(other != sender and s == sub for other, s in on_air[k]):
+            elif any(other != sender and s < sub + n and sub < s + m for other, s, m in on_air[k]):
                 outcomes["collision"] += 1
             else:
                 outcomes["channel"] += 1
@@ -110,7 +112,7 @@ def compute_metrics(scenario, run_dir: Path, subframes_done: int | None = None) 
         "occupancy": {
             "busy_subframe_fraction": busy / duration if duration else math.nan,
             "mean_transmitters_per_subframe": len(transmissions) / duration if duration else math.nan,
-            "subchannel_utilisation": len(transmissions) / (duration * n_sub) if duration else math.nan,
+            "subchannel_utilisation": sum(t[4] for t in transmissions) / (duration * n_sub) if duration else math.nan,
         },
     }
 
@@ -121,9 +123,14 @@ def _column(rows: list[dict], name: str) -> np.ndarray:
 
 def compute_status_metrics(scenario, run_dir: Path) -> dict | None:
     """The platoon application's figures (paper §3-4), per follower: OTA status packets per second,
-    the leader's status recovery error |d_hat - d| + |v_hat - v| (mean, 95th percentile, max; the l1
+    channel use (`all_packets_per_s`: its MAC transmissions per second, the `tx` rows of its
+    vehicle log; `messages_per_s`: the application messages they carried, of every kind), the
+    leader's status recovery error |d_hat - d| + |v_hat - v| (mean, 95th percentile, max; the l1
     norm of the threshold test), the share of ms at which leader and follower hold the same estimate,
-    and the largest shortfall from the desired gap (the minimum safe distance of §4)."""
+    and the largest shortfall from the desired gap (the minimum safe distance of §4) over the 1 ms
+    true gaps of its status log, from the first ms it had a command from the leader on
+    (`gap_shortfall_from_ms`; before it, SUMO drove the vehicle, not the platoon: the start-up).
+    The leader's own transmissions and messages per second are under "leader_channel"."""
     if scenario.app.mode == "none":
         return None
     import json
@@ -136,11 +143,9 @@ def compute_status_metrics(scenario, run_dir: Path) -> dict | None:
     by_vehicle = defaultdict(list)
     for row in _read_log(leader_path):
         by_vehicle[int(row["vehicle"])].append(row)
-    gaps = defaultdict(list)
-    if (run_dir / "trajectory.csv").exists():
-        for row in _read_log(run_dir / "trajectory.csv"):
-            gaps[int(row["vehicle"])].append(float(row["gap_m"]))
     out = {"mode": scenario.app.mode, "leader": leader, "followers": {}}
+    seconds = len(by_vehicle[platoon[1]]) / 1000 if len(platoon) > 1 else 0
+    out["leader_channel"] = _channel_use(run_dir, leader, seconds)
     for follower in platoon[1:]:
         path = run_dir / f"status-{follower}.csv"
         if not path.exists():
@@ -154,18 +159,38 @@ def compute_status_metrics(scenario, run_dir: Path) -> dict | None:
         d_hat, v_hat = _column(seen, "d_hat_m"), _column(seen, "v_hat_mps")
         error = np.abs(d_hat - d) + np.abs(v_hat - v)
         aligned = np.sum((_column(true, "d_hat_m") == d_hat) & (_column(true, "v_hat_mps") == v_hat))
-        app = run_dir / f"app-{follower}.json"
-        sent = json.loads(app.read_text())["sent"] if app.exists() else {}
+        app_path = run_dir / f"app-{follower}.json"
+        app = json.loads(app_path.read_text()) if app_path.exists() else {}
+        sent = app.get("sent", {})
         seconds = len(mine) / 1000
-        shortfall = scenario.control.desired_gap_m - min(gaps[follower]) if gaps[follower] else math.nan
+        from_ms = app.get("first_command_ms")
+        from_ms = 0 if from_ms is None else from_ms
+        gaps = [float(r["d_m"]) for r in mine if int(r["k"]) >= from_ms]
+        shortfall = scenario.control.desired_gap_m - min(gaps) if gaps else math.nan
+        use = _channel_use(run_dir, follower, seconds)
         out["followers"][str(follower)] = {
             "status_packets_per_s": sent.get("status", 0) / seconds if seconds else math.nan,
-            "all_packets_per_s": sum(sent.values()) / seconds if seconds else math.nan,
+            "all_packets_per_s": use["transmissions_per_s"],
+            "messages_per_s": sum(sent.values()) / seconds if seconds else math.nan,
             "sent": sent,
             "error_mean": float(error.mean()) if error.size else math.nan,
             "error_p95": float(np.percentile(error, 95)) if error.size else math.nan,
             "error_max": float(error.max()) if error.size else math.nan,
             "aligned_fraction": float(aligned / len(rows)) if rows else math.nan,
             "max_gap_shortfall_m": float(shortfall),
+            "gap_shortfall_from_ms": from_ms,
         }
     return out
+
+
+def _channel_use(run_dir: Path, vehicle: int, seconds: float) -> dict:
+    """A vehicle's MAC transmissions (its log's `tx` rows) and application messages (app-<id>.json)
+    per second over the `seconds` its status log covers."""
+    import json
+
+    log = run_dir / f"vehicle-{vehicle}.csv"
+    app = run_dir / f"app-{vehicle}.json"
+    tx = sum(1 for r in _read_log(log) if r["event"] == "tx" and int(r["subframe"]) < seconds * 1000) if log.exists() else 0
+    messages = sum(json.loads(app.read_text())["sent"].values()) if app.exists() else 0
+    return {"transmissions_per_s": tx / seconds if seconds else math.nan,
+            "messages_per_s": messages / seconds if seconds else math.nan}

@@ -8,12 +8,23 @@
   (in the baseline it holds the last one received) and answers calibrations with confirmations. Every
   `control_every_ms` it runs the paper's CACC law (eq. "control", node.control.Cacc) down the platoon
   on the recovered statuses and sends each follower its acceleration in a conventional packet carrying
-  the last status timestamp it received from that follower.
+  the last status timestamp it received from that follower (paper Sec. 2, "SDR Implementation": "the
+  follower vehicle can determine if the packet is missing according to the timestamp").
+- Lost status (`PredictiveConfig.repair_lost_status`): the follower knows the timestamp of the last
+  status or correction it sent (its anchor) and, from the radio (`on_sent`), the subframe it went on
+  air in; the leader hears RX_s in ms s + 1, so an ACCEL computed in ms s + 2 or later that echoes an
+  older timestamp says the anchor was lost, and the follower sends a correction at once (ours: the
+  paper says the follower can tell, not what it does then). An anchor never reported on air (dropped
+  as stale) counts as lost once an ACCEL computed STALE_FRAME_MS + 2 ms after it echoes an older one.
 
 Frames: one transport block carries any number of frames, each `kind (uint8), length (uint16), body`:
 PREDICTIVE (a node.predictive.messages packet) or ACCEL (follower id uint16, acceleration float64,
-the last status timestamp received from it uint32, -1 if none as 0xFFFFFFFF). A pure functional core:
-no sockets; `step` once per ms, then `on_frame` for what was decoded, then `log_rows`.
+the last status timestamp received from it uint32, 0xFFFFFFFF if none, the ms the leader computed it
+uint32). A follower takes frames only from its own leader (the transport block's sender field: an
+integrity check against other platoons and stray senders, not authentication), and only accelerations
+within its limits; `decode_accel` rejects a malformed body with a ValueError naming the field. A pure
+functional core: no sockets; `step` once per ms, `on_sent` for what went on air, then `on_frame` for
+what was decoded, then `log_rows`.
 """
 from __future__ import annotations
 
@@ -24,12 +35,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from node.control import Cacc
+from node.outbox import STALE_FRAME_MS
 from node.predictive import Destination, PredictiveConfig, Source, StatusPacket, decode, encode
-from node.predictive.messages import ConfirmationPacket
+from node.predictive.messages import CORRECTION, STATUS, ConfirmationPacket, CorrectionPacket
 
 PREDICTIVE, ACCEL = 1, 2
 _FRAME = struct.Struct("<BH")
-_ACCEL = struct.Struct("<HdI")
+_ACCEL = struct.Struct("<HdII")
 NO_TIMESTAMP = 0xFFFFFFFF
 _KIND_NAMES = {1: "status", 2: "calibration", 3: "confirmation", 4: "correction"}  # by message type byte
 
@@ -45,6 +57,7 @@ class AppConfig:
     baseline_interval_ms: int = 10
     control_every_ms: int = 10
     cacc: Cacc | None = None
+    accel_limits_mps2: tuple[float, float] = (-2.94, 4.0)  # a follower obeys no command outside them
 
     def __post_init__(self) -> None:
         if self.mode not in ("predictive", "baseline"):
@@ -55,10 +68,31 @@ class AppConfig:
             raise ValueError("control_every_ms: must be in 1..1000")
         if not self.platoon or self.platoon[0] != self.leader:
             raise ValueError(f"leader: must be the platoon's first vehicle {self.platoon}")
+        low, high = self.accel_limits_mps2
+        if not (math.isfinite(low) and math.isfinite(high) and low < 0 < high):
+            raise ValueError(f"accel_limits_mps2: must be finite [low, high] with low < 0 < high, got "
+                             f"{self.accel_limits_mps2!r}")
 
 
 def frame(kind: int, body: bytes) -> bytes:
     return _FRAME.pack(kind, len(body)) + body
+
+
+def accel_frame(follower: int, accel_mps2: float, echo_ms: int, made_ms: int) -> bytes:
+    """An ACCEL frame: the leader's command to `follower`, echoing its last status timestamp."""
+    return frame(ACCEL, _ACCEL.pack(follower, accel_mps2, echo_ms, made_ms))
+
+
+def decode_accel(body: bytes) -> tuple[int, float, int, int]:
+    """(follower, acceleration m/s^2, echoed timestamp or NO_TIMESTAMP, ms computed) of an ACCEL body;
+    ValueError naming the field if it is malformed."""
+    if len(body) != _ACCEL.size:
+        raise ValueError(f"acceleration frame: field 'length' is {len(body)} bytes, an acceleration frame has "
+                         f"{_ACCEL.size}")
+    follower, accel, echo, made = _ACCEL.unpack(body)
+    if not math.isfinite(accel):
+        raise ValueError(f"acceleration frame for vehicle {follower}: field 'accel' is not finite ({accel!r})")
+    return follower, accel, echo, made
 
 
 def split_frames(data: bytes) -> list[tuple[int, bytes]]:
@@ -84,7 +118,10 @@ class VehicleApp:
         self.is_leader = vehicle_id == config.leader
         self.k: int | None = None
         self.accel_mps2: float | None = None  # the follower's last commanded acceleration
+        self.first_command_ms: int | None = None  # the ms the follower first heard its leader's command
         self.sent = {"status": 0, "calibration": 0, "correction": 0, "confirmation": 0, "accel": 0}
+        self.rejected = {"accel_not_from_leader": 0, "accel_out_of_limits": 0}
+        self.lost_statuses = 0  # anchors the leader's echo showed lost (each repaired by a correction)
         if self.is_leader:
             self.destination = Destination(config.predictive)
             self.last_timestamp = {f: NO_TIMESTAMP for f in config.platoon[1:]}
@@ -92,6 +129,8 @@ class VehicleApp:
             self.source = Source(config.predictive, vehicle_id, seed)
             self._baseline_rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(vehicle_id, 41)))
         self._true = None
+        self._gap_m: float | None = None  # the last finite gap (held while there is no vehicle ahead)
+        self._anchor: list | None = None  # [timestamp, frame, on-air subframe or None] of the last status/correction
         self.kinds_sent: list[str] = []  # what the follower's last step produced, for the status log
 
     def step(self, k: int, state) -> list[bytes]:
@@ -99,25 +138,40 @@ class VehicleApp:
         self.k = k
         me = state.index(self.vehicle_id)
         if not self.is_leader:
-            d = float(state.gap_m[me])
-            status = (d if math.isfinite(d) else 0.0, float(state.speed_mps[me]), float(state.accel_mps2[me]))
-            self._true = status
-            if self.config.mode == "predictive":
-                packets = self.source.step(k, status)
-            else:
-                packets = []
-                if k % self.config.baseline_interval_ms == 0:
-                    noise = self._baseline_rng.standard_normal(3) * np.array(self.config.predictive.sensor_noise_std)
-                    packets = [encode(StatusPacket(self.vehicle_id, k, tuple(float(x) for x in np.add(status, noise))))]
-            self.kinds_sent = [_KIND_NAMES[p[0]] for p in packets]
-            for kind in self.kinds_sent:
-                self.sent[kind] += 1
-            return [frame(PREDICTIVE, p) for p in packets]
+            return self._source_step(k, state, me)
         out = [frame(PREDICTIVE, p) for p in self.destination.step(k)]
         self.sent["confirmation"] += len(out)
         if k % self.config.control_every_ms == 0 and self.config.cacc is not None:
             out += self._control(k, state, me)
         return out
+
+    def _source_step(self, k: int, state, me: int) -> list[bytes]:
+        """The follower's status of ms k to its source (or the baseline's timer). A gap that is not a
+        number (no vehicle ahead on the lane, e.g. across an edge boundary) holds the last finite one:
+        taken as 0 m it would make the leader's CACC brake; before any finite gap nothing is sourced."""
+        d = float(state.gap_m[me])
+        if math.isfinite(d):
+            self._gap_m = d
+        elif self._gap_m is None:
+            self.kinds_sent = []
+            return []
+        status = (self._gap_m, float(state.speed_mps[me]), float(state.accel_mps2[me]))
+        self._true = status
+        if self.config.mode == "predictive":
+            packets = self.source.step(k, status)
+        else:
+            packets = []
+            if k % self.config.baseline_interval_ms == 0:
+                noise = self._baseline_rng.standard_normal(3) * np.array(self.config.predictive.sensor_noise_std)
+                packets = [encode(StatusPacket(self.vehicle_id, k, tuple(float(x) for x in np.add(status, noise))))]
+        self.kinds_sent = [_KIND_NAMES[p[0]] for p in packets]
+        for kind in self.kinds_sent:
+            self.sent[kind] += 1
+        frames = [frame(PREDICTIVE, p) for p in packets]
+        for p, f in zip(packets, frames):
+            if p[0] in (STATUS, CORRECTION):
+                self._anchor = [k, f, None]
+        return frames
 
     def _control(self, k: int, state, me: int) -> list[bytes]:
         """eq. "control" down the platoon on the recovered statuses; one ACCEL frame per follower."""
@@ -131,37 +185,85 @@ class VehicleApp:
                 break  # nothing heard yet: it and those behind it keep their acceleration
             d, v = estimate[0], estimate[1]
             a = cacc.accel(d, v, front_v, leader_v, front_a, leader_a)
-            frames.append(frame(ACCEL, _ACCEL.pack(follower, a, self.last_timestamp[follower])))
+            frames.append(accel_frame(follower, a, self.last_timestamp[follower], k))
             self.sent["accel"] += 1
             front_v, front_a = v, a
         return frames
 
-    def on_frame(self, k: int, kind: int, body: bytes) -> None:
-        """A frame decoded in ms k (after step(k))."""
+    def on_sent(self, k: int, frames) -> None:
+        """The radio put these frames on air in subframe k (node.outbox: each frame goes once)."""
+        anchor = self._anchor
+        if anchor is not None and anchor[2] is None and anchor[1] in frames:
+            anchor[2] = k
+
+    def on_frame(self, k: int, kind: int, body: bytes, sender: int) -> None:
+        """A frame decoded in ms k (after step(k)), from vehicle `sender` (the transport block's header).
+        ValueError names what was wrong with a frame it rejects; the state is left as it was."""
+        if self.is_leader:
+            if kind != PREDICTIVE:
+                return
+            packet = decode(body)
+            vehicle = packet.vehicle
+            if (isinstance(packet, ConfirmationPacket) or vehicle not in self.last_timestamp
+                    or sender != vehicle):
+                return  # another destination's confirmation, another platoon's or a relayed status
+            self.destination.on_packet(k, body)  # raises ValueError before anything is recorded
+            if isinstance(packet, (StatusPacket, CorrectionPacket)):
+                last = self.last_timestamp[vehicle]
+                if last == NO_TIMESTAMP or packet.timestamp_ms > last:
+                    self.last_timestamp[vehicle] = packet.timestamp_ms
+            return
+        if sender != self.config.leader:
+            if kind == ACCEL and decode_accel(body)[0] == self.vehicle_id:
+                self.rejected["accel_not_from_leader"] += 1
+                raise ValueError(f"acceleration frame for vehicle {self.vehicle_id} from vehicle {sender}, "
+                                 f"not its leader {self.config.leader}: ignored")
+            return
         if kind == PREDICTIVE:
-            if self.is_leader:
-                packet = decode(body)
-                if packet.vehicle in self.last_timestamp and not isinstance(packet, ConfirmationPacket):
-                    self.last_timestamp[packet.vehicle] = packet.timestamp_ms
-                    self.destination.on_packet(k, body)
-            elif self.config.mode == "predictive":
+            if self.config.mode == "predictive":
                 self.source.on_packet(k, body)
-        elif kind == ACCEL and not self.is_leader:
-            follower, accel, _ = _ACCEL.unpack(body)
-            if follower == self.vehicle_id and math.isfinite(accel):
-                self.accel_mps2 = accel
+            return
+        follower, accel, echo, made = decode_accel(body)
+        if follower != self.vehicle_id:
+            return
+        low, high = self.config.accel_limits_mps2
+        if not low <= accel <= high:
+            self.rejected["accel_out_of_limits"] += 1
+            raise ValueError(f"acceleration frame for vehicle {follower}: field 'accel' {accel!r} m/s^2 is "
+                             f"outside the vehicle's limits [{low}, {high}]")
+        self.accel_mps2 = accel
+        if self.first_command_ms is None:
+            self.first_command_ms = k
+        self._check_echo(echo, made)
+
+    def _check_echo(self, echo: int, made: int) -> None:
+        """The leader's ACCEL of ms `made` echoes `echo`: repair the anchor if the leader should have it."""
+        anchor = self._anchor
+        cfg = self.config.predictive
+        if anchor is None or self.config.mode != "predictive" or not cfg.repair_lost_status:
+            return
+        t, _, on_air = anchor
+        if echo != NO_TIMESTAMP and echo >= t:
+            self._anchor = None  # the leader has it
+            return
+        due = on_air + 2 if on_air is not None else t + STALE_FRAME_MS + 2
+        if made >= due:
+            self._anchor = None
+            self.lost_statuses += 1
+            self.source.repair()
 
     def log_rows(self, k: int) -> list[tuple]:
         """(k, vehicle, d, v, a, d_hat, v_hat, sent) rows for ms k: a follower logs its true status, the
         estimate it believes the leader holds and the packets it produced; the leader logs what it
-        recovered of each follower."""
+        recovered of each follower. A follower logs nothing before its first finite gap."""
         if self.is_leader:
             rows = []
             for f in self.config.platoon[1:]:
                 e = self.destination.estimate(f, k)
                 rows.append((k, f, "", "", "", *(("", "") if e is None else (e[0], e[1])), ""))
             return rows
+        if self._true is None:
+            return []
         d, v, a = self._true
         e = self.source.estimate(k) if self.config.mode == "predictive" else None
         return [(k, self.vehicle_id, d, v, a, *(("", "") if e is None else (e[0], e[1])), ";".join(self.kinds_sent))]
-

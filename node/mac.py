@@ -40,7 +40,8 @@ Simplifications:
 - one RSRP threshold for every (prio_TX, prio_RX) pair instead of the 64-entry Th_{a,b} table;
 - step 5 applies to our own transmissions only: a subframe never reported (before the MAC started,
   or skipped by the caller) is not treated as unmonitored, it just gives no SCI and no S-RSSI
-  sample; a candidate with no S-RSSI sample at all has E = 0;
+  sample; a candidate with no S-RSSI sample at all has E = 0 (the vehicle reports every subframe it
+  did not transmit in, idle ones at the receiver's noise floor, node.process.VehicleRadio.hear);
 - if raising Th cannot free 20 % (half duplex alone excludes too much) S_B is what is left, and if
   nothing is left every candidate; ties in E are broken at random;
 - a newer packet replaces one still waiting (status updates: only the newest is worth sending);
@@ -343,7 +344,24 @@ class SpsMac:
             threshold += 3.0
         if not s_a.any():
             s_a = np.ones(m_total, dtype=bool)
-        # Step 8: E_{x,y}, linear mean S-RSSI over the monitored periodic instants before y.
+        metric = self.average_s_rssi_mw(n, p_tx).reshape(m_total)
+        # Step 9: the ceil(0.2 M_total) lowest, ties at random.
+        candidates = np.flatnonzero(s_a)
+        candidates = candidates[self._rng.permutation(len(candidates))]
+        chosen = candidates[np.argsort(metric[candidates], kind="stable")[:need]]
+        return CandidateReport(resources[s_a], resources[np.sort(chosen)], threshold, m_total)
+
+    def average_s_rssi_mw(self, n: int, reservation_ms: int | None = None) -> np.ndarray:
+        """Step 8 of 36.213 §14.1.1.6 for a selection in subframe n: E_{x,y} (mW), the linear mean
+        S-RSSI of subchannels x .. x+L-1 over the monitored subframes y - P_step j (P_TX >= 100 ms or a
+        one-shot) or y - P'_TX j (P_TX < 100 ms) in the sensing window; shape (T2 - T1 + 1, n_x), rows
+        y = n+T1 .. n+T2. Every monitored subframe counts, idle ones too (the node reports those at
+        its noise floor); a candidate with no monitored instant has E = 0."""
+        cfg = self.config
+        p_tx = cfg.rri_ms if reservation_ms is None else reservation_ms
+        w = cfg.sensing_window_ms
+        n_x = self.n_subchannels - cfg.subchannels_per_tx + 1
+        ys = np.arange(n + cfg.t1, n + cfg.t2 + 1)
         period = P_STEP if p_tx >= P_STEP or p_tx == 0 else p_tx
         instants = ys[:, None] - period * np.arange(1, w // period + 2)[None, :]
         r = instants % w
@@ -352,9 +370,4 @@ class SpsMac:
         cum = np.concatenate([np.zeros((len(ys), 1)), np.cumsum(per_sub, axis=1)], axis=1)
         band = cum[:, cfg.subchannels_per_tx:] - cum[:, :n_x]
         count = sensed.sum(axis=1)[:, None] * cfg.subchannels_per_tx
-        metric = np.where(count > 0, band / np.maximum(count, 1), 0.0).reshape(m_total)
-        # Step 9: the ceil(0.2 M_total) lowest, ties at random.
-        candidates = np.flatnonzero(s_a)
-        candidates = candidates[self._rng.permutation(len(candidates))]
-        chosen = candidates[np.argsort(metric[candidates], kind="stable")[:need]]
-        return CandidateReport(resources[s_a], resources[np.sort(chosen)], threshold, m_total)
+        return np.where(count > 0, band / np.maximum(count, 1), 0.0)

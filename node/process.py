@@ -31,6 +31,7 @@ import numpy as np
 from node.config import NodeConfig
 from node.app import VehicleApp, split_frames
 from node.mac import SpsMac, sensing_report
+from node.outbox import Outbox
 from node.traffic import HEADER_BYTES, Packet, PeriodicTraffic, parse_payload, payload_header
 from radio.iq import FrontEndTimeout, IqFormatError
 from radio.numerology import numerology_for_bandwidth
@@ -41,10 +42,8 @@ from sumo_bridge.protocol import BridgeEnded, BridgeTimeout, ProtocolError, Worl
 
 STARTUP_TIMEOUT_S = 120.0  # the bridge starts SUMO and waits for every process before state_0
 
-LOG_FIELDS = ("subframe", "event", "peer", "seq", "subchannel", "created_subframe", "rsrp_dbm")
+LOG_FIELDS = ("subframe", "event", "peer", "seq", "subchannel", "created_subframe", "rsrp_dbm", "n_subchannels")
 STATUS_FIELDS = ("k", "vehicle", "d_m", "v_mps", "a_mps2", "d_hat_m", "v_hat_mps", "sent")
-
-STALE_FRAME_MS = 100  # an application frame not on air after this long is dropped
 
 
 class VehicleRadio:
@@ -71,8 +70,8 @@ class VehicleRadio:
             self.app = VehicleApp(config.app, config.node_id, config.seed)
             fmt = pssch.PsschFormat.from_mcs(config.traffic.mcs, self.pool.pssch_n_prb(config.mac.subchannels_per_tx),
                                              config.traffic.transmission_format)
-            self._capacity = fmt.tbs // 8 - HEADER_BYTES
-            self._outbox: list[tuple[int, bytes]] = []  # (ms it may go on air, frame)
+            self.outbox = Outbox(fmt.tbs // 8 - HEADER_BYTES, config.processing_latency_ms,
+                                 name=f"vehicle {config.node_id}")
             self._seq = 0
 
     def warm_up(self) -> None:
@@ -98,7 +97,7 @@ class VehicleRadio:
             return None, None
         traffic = self.config.traffic
         tx = make_transmission(self.pool, packet.payload, packet.subchannel, mcs=traffic.mcs,
-                               n_subchannels=grant.n_subchannels if grant else 1,
+                               n_subchannels=packet.n_subchannels,
                                transmission_format=traffic.transmission_format,
                                priority=grant.priority if grant else 0,
                                reservation_ms=grant.reservation_ms if grant else 0,
@@ -115,59 +114,59 @@ class VehicleRadio:
         if grant is None or self._waiting is None:
             return None, None
         p, self._waiting = self._waiting, None
-        return Packet(p.sender, p.seq, p.created_subframe, grant.subchannel, p.payload), grant
+        return Packet(p.sender, p.seq, p.created_subframe, grant.subchannel, p.payload, grant.n_subchannels), grant
 
     def _app_packet(self, k: int, state: WorldState):
-        """(packet, grant) or (None, None): the application's frames of ms k join the outbox, and go on
-        air, as many as fit one transport block, when the MAC grants a subframe. A frame waits
-        processing_latency_ms first (the paper's timing misalignment) and is dropped once stale."""
-        frames = self.app.step(k, state)
-        ready_at = k + self.config.processing_latency_ms
-        outbox = [e for e in self._outbox if e[1] > k - STALE_FRAME_MS] + [(ready_at, k, f) for f in frames]
-        self._outbox = outbox
-        ready = [e for e in outbox if e[0] <= k]  # a prefix: entries join in order, all with the same latency
-        arrived = any(e[0] == k for e in ready)
-        grant = self.mac.grant(k, sum(len(e[2]) for e in ready) if arrived else None)
-        if grant is None or not ready:
+        """(packet, grant) or (None, None): the application's frames of ms k join the outbox
+        (node.outbox: latency, staleness, one repeat per transmission, leftovers re-announced to the
+        MAC), and go on air, as many as fit one transport block, when the MAC grants a subframe."""
+        sent, grant = self.outbox.take(k, self.app.step(k, state), self.mac)
+        if sent is None:
             return None, None
-        taken, size = 0, 0
-        for _, _, f in ready:
-            if size + len(f) > self._capacity:
-                break
-            taken, size = taken + 1, size + len(f)
-        if taken == 0:  # a frame larger than the transport block can never go: drop it, say so
-            print(f"vehicle {self.config.node_id}: dropped a {len(ready[0][2])}-byte frame larger than the "
-                  f"{self._capacity}-byte transport block (traffic.mcs)", file=sys.stderr)
-            self._outbox = outbox[1:]
-            return None, None
-        created = outbox[0][1]
-        body = b"".join(f for _, _, f in outbox[:taken])
-        self._outbox = outbox[taken:]
-        packet = Packet(self.config.node_id, self._seq, created, grant.subchannel,
-                        payload_header(self.config.node_id, self._seq, created) + body)
+        self.app.on_sent(k, sent.frames)
+        packet = Packet(self.config.node_id, self._seq, sent.created_ms, grant.subchannel,
+                        payload_header(self.config.node_id, self._seq, sent.created_ms) + b"".join(sent.frames),
+                        grant.n_subchannels)
         self._seq += 1
         return packet, grant
 
     def deliver(self, k: int, reception) -> None:
-        """The application frames and the MAC's sensing of one received subframe, delivered in ms k."""
+        """The application frames of one received subframe, delivered in ms k."""
         if self.app is None:
             return
         for d in reception.decoded:
-            if d.transport_block is None:
-                continue
-            data = np.packbits(d.transport_block).tobytes()
-            if parse_payload(data) is None:
-                continue
+            if d.transport_block is not None:
+                self.deliver_block(k, np.packbits(d.transport_block).tobytes())
+
+    def deliver_block(self, k: int, data: bytes) -> None:
+        """One decoded transport block's frames to the application in ms k. Whatever the bytes, nothing
+        escapes but a line on stderr: a malformed packet or frame is dropped, naming what was wrong."""
+        origin = parse_payload(data)
+        if origin is None:
+            return
+        try:
+            frames = split_frames(data[HEADER_BYTES:])
+        except ValueError as error:
+            print(f"vehicle {self.config.node_id}: dropped a malformed packet from vehicle {origin[0]}: {error}",
+                  file=sys.stderr)
+            return
+        for kind, body in frames:
             try:
-                frames = split_frames(data[HEADER_BYTES:])
+                self.app.on_frame(k, kind, body, origin[0])
             except ValueError as error:
-                print(f"vehicle {self.config.node_id}: dropped a malformed packet: {error}", file=sys.stderr)
-                continue
-            for kind, body in frames:
-                try:
-                    self.app.on_frame(k, kind, body)
-                except ValueError as error:
-                    print(f"vehicle {self.config.node_id}: dropped a malformed frame: {error}", file=sys.stderr)
+                print(f"vehicle {self.config.node_id}: dropped a frame from vehicle {origin[0]}: {error}",
+                      file=sys.stderr)
+
+    def hear(self, subframe: int, received, deliver_k: int | None = None) -> list[dict]:
+        """One subframe from the front end (radio.iq.Received): samples are decoded (`receive`); an idle
+        subframe (nobody on air) still reaches the MAC's sensing, at the noise floor the emulator
+        states, so 36.213 §14.1.1.6 step 8 averages S-RSSI over every sensed subframe, not only busy ones."""
+        if received.samples is not None:
+            return self.receive(subframe, received.samples, deliver_k)
+        if self.mac is not None and received.idle and received.noise_power_dbm is not None:
+            idle = self.receiver.receive_idle(10.0 ** (received.noise_power_dbm / 10.0))
+            self.mac.observe(subframe, *sensing_report(idle))
+        return []
 
     def receive(self, subframe: int, samples: np.ndarray, deliver_k: int | None = None) -> list[dict]:
         """Log rows for everything decoded in one received subframe; with an application, its frames
@@ -189,7 +188,7 @@ class VehicleRadio:
                 continue  # a packet that is not ours: nothing to match it to
             sender, seq, created = origin
             rows.append(dict(subframe=subframe, event="rx", peer=sender, seq=seq, subchannel=d.subchannel,
-                             created_subframe=created, rsrp_dbm=f"{rsrp_dbm:.1f}"))
+                             created_subframe=created, rsrp_dbm=f"{rsrp_dbm:.1f}", n_subchannels=d.n_subchannels))
         return rows
 
 
@@ -265,7 +264,8 @@ def run_node(config: NodeConfig, front, out_dir: Path, bridge=None) -> int:
             front.transmit(k, samples, power)
             if packet is not None:
                 log.writerow(dict(subframe=k, event="tx", peer="", seq=packet.seq, subchannel=packet.subchannel,
-                                  created_subframe=packet.created_subframe, rsrp_dbm=""))
+                                  created_subframe=packet.created_subframe, rsrp_dbm="",
+                                  n_subchannels=packet.n_subchannels))
 
         try:
             last = config.duration_ms - 1
@@ -299,8 +299,7 @@ def run_node(config: NodeConfig, front, out_dir: Path, bridge=None) -> int:
                     send(k + 1, built)
                 # The application hears RX_k in ms k+1, the ms it last stepped (at the end: k itself).
                 deliver_k = k + 1 if k < last else k
-                if received.samples is not None:
-                    log.writerows(radio.receive(k, received.samples, deliver_k))
+                log.writerows(radio.hear(k, received, deliver_k))
                 if status_log is not None and k < last:
                     status_log.writerows(radio.app.log_rows(k + 1))
                 if bridge is not None and k + 1 < last and (k + 1) % period == 0:
@@ -329,7 +328,18 @@ def run_node(config: NodeConfig, front, out_dir: Path, bridge=None) -> int:
         # The subframes this vehicle fully processed: an interrupted run is judged only up to there.
         log.writerow(dict(subframe=completed, event="end", peer="", seq="", subchannel="", created_subframe="", rsrp_dbm=""))
     if radio.app is not None:
-        summary = {"vehicle": node_id, "leader": radio.app.is_leader, "mode": radio.app.config.mode,
-                   "sent": radio.app.sent, "mac": dataclasses.asdict(radio.mac.stats), "ms_completed": completed}
+        app, outbox = radio.app, radio.outbox
+        summary = {"vehicle": node_id, "leader": app.is_leader, "mode": app.config.mode,
+                   "sent": app.sent,  # application messages, by kind
+                   "on_air": {"transmissions": outbox.transmissions, "frames": outbox.frames,
+                              "dropped_stale": outbox.dropped_stale, "dropped_too_large": outbox.dropped_too_large},
+                   "rejected": app.rejected, "lost_statuses": app.lost_statuses,
+                   "first_command_ms": app.first_command_ms,
+                   "mac": dataclasses.asdict(radio.mac.stats), "ms_completed": completed}
+        if not app.is_leader and app.config.mode == "predictive":
+            summary["source"] = {"calibrations_confirmed": app.source.confirmed, "switches": app.source.switches,
+                                 "repairs": app.source.repairs}
+        elif app.is_leader:
+            summary["destination"] = dict(app.destination.received)
         (out_dir / f"app-{node_id}.json").write_text(json.dumps(summary, indent=2))
     return code

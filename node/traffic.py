@@ -50,6 +50,7 @@ class Packet:
     created_subframe: int
     subchannel: int
     payload: bytes
+    n_subchannels: int = 1  # L_subCH of its allocation, from subchannel on
 
 
 def payload_header(sender: int, seq: int, created_subframe: int) -> bytes:

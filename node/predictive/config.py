@@ -13,6 +13,10 @@ Each of the three alignment mechanisms of Sec. 2, "Issues and Solutions", can be
 what it is for: `calibration_confirmation` (off: a new model is used at once by the source and on
 arrival by the destination), `corrections` (off: no periodic model + status packets), `timestamps`
 (off: the destination dates every packet by the ms it arrived in, as if no timestamp were carried).
+A fourth, `repair_lost_status`, uses the timestamp the leader echoes in every acceleration frame
+(Sec. 2, "SDR Implementation": the follower "can determine if the packet is missing according to the
+timestamp"): a follower whose last status or correction the leader has not got sends a correction at
+once (the repair is ours; node.app says when a status counts as lost).
 """
 from __future__ import annotations
 
@@ -37,6 +41,7 @@ class PredictiveConfig:
     corrections: bool = True
     timestamps: bool = True
     correct_unconfirmed: bool = False  # True (ours, not the paper's): an unconfirmed calibration triggers a correction at once
+    repair_lost_status: bool = True  # the leader's echoed timestamp shows a lost status: a correction at once
 
     def __post_init__(self) -> None:
         def whole(value) -> bool:
@@ -67,6 +72,8 @@ class PredictiveConfig:
             ("calibration_confirmation", isinstance(self.calibration_confirmation, bool), "must be a bool"),
             ("corrections", isinstance(self.corrections, bool), "must be a bool"),
             ("timestamps", isinstance(self.timestamps, bool), "must be a bool"),
+            ("correct_unconfirmed", isinstance(self.correct_unconfirmed, bool), "must be a bool"),
+            ("repair_lost_status", isinstance(self.repair_lost_status, bool), "must be a bool"),
         )
         for name, ok, message in checks:
             if not ok:

@@ -24,7 +24,9 @@ k_c + 1 at once, the destination from the same ms on arrival.
 
 No confirmation by the agreed ms (correct_unconfirmed, our addition): the destination may have
 switched while we did not, so a correction packet (our model and status) goes at once instead of
-leaving the two apart until the next periodic correction.
+leaving the two apart until the next periodic correction. `repair()` (the platoon application calls
+it when the leader's echoed timestamp shows a status or correction was lost, node.app) does the same
+in the next step: a correction re-aligns both the status and the model, whichever packet was lost.
 
 The calibration carries the current status as the paper says, but re-anchoring is left to status and
 correction packets: the destination may not adopt a status the source does not know it has. The
@@ -69,10 +71,13 @@ class Source:
         self._samples: deque[Status] = deque(maxlen=config.lms_window + 1)
         self._track = Track()
         self._pending: list | None = None  # [calibration ms, model, confirmed]
+        self._repair = False  # a correction is owed: the destination lost our last status or correction
         self._k: int | None = None
         self.observed: Status | None = None  # the noisy status sampled this ms
         self.sent = {"status": 0, "calibration": 0, "correction": 0}
         self.switches = 0  # models adopted
+        self.confirmed = 0  # calibrations confirmed in time
+        self.repairs = 0  # corrections sent at once because a status or correction was lost
 
     @property
     def model(self) -> Model:
@@ -104,13 +109,16 @@ class Source:
             if pending[2]:
                 track.switch(k, pending[1])
                 self.switches += 1
+                self.confirmed += 1
             else:
                 unconfirmed = cfg.correct_unconfirmed
             self._pending = None
         track.advance(k)
 
         packets = []
-        if cfg.corrections and (k % cfg.t_correction_ms == 0 or unconfirmed):
+        repair, self._repair = self._repair, False
+        self.repairs += repair
+        if (cfg.corrections and (k % cfg.t_correction_ms == 0 or unconfirmed)) or repair:
             model = track.model
             track.anchor(k, observed, model)
             packets.append(encode(CorrectionPacket(vehicle, k, model, observed)))
@@ -133,6 +141,10 @@ class Source:
                 track.switch(k + 1, model)
                 self.switches += 1
         return packets
+
+    def repair(self) -> None:
+        """The destination lost our last status or correction: send a correction in the next step."""
+        self._repair = True
 
     def on_packet(self, k: int, data: bytes) -> None:
         """Take a packet decoded in ms k (after step(k)): a confirmation of our pending calibration, in

@@ -39,10 +39,10 @@ def test_leader_recovers_the_follower_and_drives_it(mode):
         sent_by_follower += len(to_leader)
         for data in to_leader:
             for kind, body in split_frames(data):
-                leader.on_frame(k, kind, body)
+                leader.on_frame(k, kind, body, 2)
         for data in to_follower:
             for kind, body in split_frames(data):
-                follower.on_frame(k, kind, body)
+                follower.on_frame(k, kind, body, 1)
     estimate = leader.destination.estimate(2, 299)
     assert estimate[0] == pytest.approx(12.0) and estimate[1] == pytest.approx(10.0)
     # eq. "control" with w1 = -omega_n^2: a gap 2 m too long -> accelerate at 0.04 * 2 m/s^2

@@ -70,3 +70,54 @@ def test_warm_up_changes_no_state_and_the_first_vehicle_of_a_run_goes_alone(tmp_
     assert time.monotonic() - start >= 0.6
     first.join(5)
     assert first.exitcode == 0
+
+
+def sensing_vehicle():
+    """A vehicle whose Mode 4 MAC senses but which never transmits (generator off)."""
+    s = load({"traffic": {"scheduler": "mac", "enabled": False}, "mac": {"rri_ms": 100, "t2": 100},
+              "vehicles": [{"id": 1}, {"id": 2}]})
+    return VehicleRadio(s.node_config(1))
+
+
+def test_an_idle_subframe_is_sensed_at_the_noise_floor_the_receiver_measures_on_noise():
+    """36.214 S-RSSI of a subframe of noise alone at the emulator's floor (kTB + NF over 30.72 MHz) is
+    what the vehicle reports for an IDLE subframe, per subchannel, within the estimate's spread."""
+    from radio.channel.link import noise_power_dbm
+    from radio.iq import Received
+
+    radio = sensing_vehicle()
+    floor_dbm = noise_power_dbm(30.72e6, 9.0)
+    rng = np.random.default_rng(4)
+    noise = np.sqrt(10 ** (floor_dbm / 10) / 2) * (rng.standard_normal(30720) + 1j * rng.standard_normal(30720))
+    measured = radio.receiver.receive(noise.astype(np.complex64), 0).s_rssi
+    assert radio.hear(0, Received(None, True, floor_dbm)) == []
+    reported = radio.mac._rssi_mw[0]
+    assert radio.mac.monitored(0)
+    np.testing.assert_allclose(10 * np.log10(reported), 10 * np.log10(measured), atol=0.2)  # 3744 REs: ~0.07 dB std
+
+
+def test_a_resource_busy_in_one_period_of_ten_ranks_10_db_below_one_busy_in_all():
+    """36.213 §14.1.1.6 step 8 averages S-RSSI over every monitored subframe y - 100 j of the 1 s
+    sensing window. Resource (y = 1060, subchannel 1) had a transmission in all ten periods, resource
+    (y = 1050, subchannel 0) in one (ms 550): in the other nine, ms 50, 150, ... were IDLE (nobody on
+    air, the emulator sends no samples). E = (P + 9 N) / 10 is 10 dB below E = P only if the idle
+    subframes are sensed, at the floor N; without them both average the busy subframes alone: P."""
+    from radio.channel.link import noise_power_dbm
+    from radio.iq import Received
+    from radio.sidelink.transmitter import make_transmission
+
+    radio = sensing_vehicle()
+    floor_dbm = noise_power_dbm(30.72e6, 9.0)
+    rng = np.random.default_rng(5)
+    for k in range(1000):
+        subchannel = 1 if k % 100 == 60 else 0 if k == 550 else None
+        if subchannel is None:
+            radio.hear(k, Received(None, True, floor_dbm))
+            continue
+        x = radio.transmitter.transmit([make_transmission(radio.pool, b"busy", subchannel, mcs=7)], k % 10)
+        x = x / np.sqrt(np.mean(np.abs(x) ** 2)) * np.sqrt(10 ** (-60 / 10))  # received at -60 dBm
+        noise = np.sqrt(10 ** (floor_dbm / 10) / 2) * (rng.standard_normal(30720) + 1j * rng.standard_normal(30720))
+        radio.hear(k, Received((x + noise).astype(np.complex64)))
+    e_mw = radio.mac.average_s_rssi_mw(1000, reservation_ms=100)  # rows y = 1001 .. 1100
+    once_db, always_db = 10 * np.log10(e_mw[1050 - 1001, 0]), 10 * np.log10(e_mw[1060 - 1001, 1])
+    assert always_db - once_db == pytest.approx(10.0, abs=0.3)
