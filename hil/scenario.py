@@ -374,7 +374,8 @@ class Scenario:
 
         return AppConfig(mode=self.app.mode, leader=platoon[0], platoon=platoon, predictive=self.predictive,
                          baseline_interval_ms=self.app.baseline_interval_ms, control_every_ms=self.app.control_every_ms,
-                         cacc=Cacc(self.control.desired_gap_m, self.world.accel_limits_mps2))
+                         cacc=Cacc(self.control.desired_gap_m, self.world.accel_limits_mps2),
+                         accel_limits_mps2=self.world.accel_limits_mps2)
 
     def _controller(self, vehicle: VehicleConfig):
         if vehicle.controller == "none":
