@@ -1,1 +1,2 @@
-"""hil: see ARCHITECTURE.md (built in later issues)."""
+"""hil: orchestration (channel emulator, scenarios, launcher, metrics, plots, the `hil` command); see
+ARCHITECTURE.md."""

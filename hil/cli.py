@@ -1,4 +1,5 @@
-"""The `hil` command: link-level experiments now; the testbed's processes in later issues."""
+"""The `hil` command: link-level experiments (link), the testbed (run, compare) and its processes by hand
+(emulator, node, bridge)."""
 from __future__ import annotations
 
 import argparse

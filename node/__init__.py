@@ -1,1 +1,2 @@
-"""node: see ARCHITECTURE.md (built in later issues)."""
+"""node: one vehicle (Mode 4 MAC, parallel communications, platoon application, controllers, traffic
+generator, the process shell); see ARCHITECTURE.md."""

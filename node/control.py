@@ -6,7 +6,7 @@ vehicle ahead's speed, as a radar sees them): the constant-spacing law
 clipped to the vehicle's acceleration limits. With k_gap = 0.45 s^-2 and k_speed = 1.2 s^-1 the gap
 error obeys e'' + 1.2 e' + 0.45 e = (the leader's acceleration): natural frequency 0.67 rad/s, damping
 0.89, so a 2.44 m/s^2 leader ramp pulls the gap ~5.4 m short at worst (constant spacing is not
-string stable over long platoons; the paper's CACC law comes with the predictive layer).
+string stable over long platoons; the paper's CACC law, `Cacc` below, is).
 """
 from __future__ import annotations
 

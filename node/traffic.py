@@ -1,5 +1,6 @@
-"""The simple traffic generator that stands in for the MAC until it arrives: periodic packets of a
-given size on a chosen or random subchannel. Every payload starts with a small header naming its
+"""The periodic traffic generator, for scenarios without the platoon application: packets of a given
+size every period, on a chosen or random subchannel of its own or scheduled by the Mode 4 MAC
+(`scheduler = "mac"`, node.mac). Every payload starts with a small header naming its
 sender and sequence number, so receptions can be matched to transmissions after the run."""
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ HEADER_BYTES = _HEADER.size
 
 @dataclass(frozen=True)
 class TrafficConfig:
-    """Periodic packets on a chosen or random subchannel (the stand-in for the MAC)."""
+    """Periodic packets on a chosen or random subchannel, or on the subframes the MAC grants."""
 
     period_ms: int = 100
     payload_bytes: int = 300
