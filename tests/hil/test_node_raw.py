@@ -31,7 +31,7 @@ def test_vehicle_process_over_raw_zmq(tmp_path):
         got = []
         with RawReqClient(f"tcp://127.0.0.1:{port}", samples_per_subframe=30720) as client:
             for k in range(40):
-                samples = client.receive_subframe(timeout_s=30.0)
+                samples = client.receive_subframe(timeout_s=120.0)  # a cold numba cache compiles first
                 for d in receiver.receive(samples, k % 10).decoded:
                     got.append((k, parse_payload(np.packbits(d.transport_block).tobytes())))
         assert [k for k, _ in got] == [0, 5, 10, 15, 20, 25, 30, 35]
