@@ -152,6 +152,8 @@ def _run_parser(sub) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario override (repeatable)")
     p.add_argument("--out", type=Path, default=None, help="run directory (default runs/<name>-<time>)")
     p.add_argument("--gui", action="store_true", help="watch a SUMO world in sumo-gui (TraCI; needs a display)")
+    p.add_argument("--yes", action="store_true",
+                   help="start the run even if its processes need more memory than the machine has available")
     p.set_defaults(func=run_testbed)
 
 
@@ -176,6 +178,12 @@ def run_testbed(args) -> int:
             raise ScenarioError("--gui: the scenario has no SUMO world (world.kind)")
     except ScenarioError as error:
         print(f"hil run: {error}", file=sys.stderr)
+        return 2
+    from hil.launcher import memory_shortfall
+
+    shortfall = memory_shortfall(scenario)
+    if shortfall and not args.yes:
+        print(f"hil run: {shortfall}; refusing to start them (--yes to start anyway)", file=sys.stderr)
         return 2
     run_dir = args.out or Path("runs") / f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     bar = tqdm(total=scenario.run.duration_ms, unit="subframe", file=sys.stderr, dynamic_ncols=True)
@@ -232,11 +240,16 @@ def run_compare(args) -> int:
             return 2
         losses = metrics.get("losses", {})
         for f, s in status["followers"].items():
-            print(f"{run.name:<24} {status['mode']:<10} {f:>8} {s['status_packets_per_s']:9.1f} "
-                  f"{s['all_packets_per_s']:9.1f} {s['error_mean']:9.3f} {s['error_p95']:8.3f} {s['error_max']:8.3f} "
-                  f"{s['max_gap_shortfall_m']:11.3f}  {losses.get('half_duplex', 0)}, {losses.get('collision', 0)}, "
-                  f"{losses.get('channel', 0)}")
+            print(f"{run.name:<24} {status['mode']:<10} {f:>8} {_num(s['status_packets_per_s'], 9, 1)} "
+                  f"{_num(s['all_packets_per_s'], 9, 1)} {_num(s['error_mean'], 9, 3)} {_num(s['error_p95'], 8, 3)} "
+                  f"{_num(s['error_max'], 8, 3)} {_num(s['max_gap_shortfall_m'], 11, 3)}  "
+                  f"{losses.get('half_duplex', 0)}, {losses.get('collision', 0)}, {losses.get('channel', 0)}")
     return 0
+
+
+def _num(value, width: int, decimals: int) -> str:
+    """A figure of metrics.json right-aligned; null (no data: written for NaN) as '-'."""
+    return f"{'-':>{width}}" if value is None else f"{value:{width}.{decimals}f}"
 
 
 def _process_parser(sub) -> None:
@@ -341,6 +354,10 @@ def node_main(argv: list[str]) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] in ("node", "emulator", "bridge"):
+        from hil.lifetime import die_with_parent
+
+        die_with_parent()  # started by `hil run`: stop when the launcher dies, however it dies
     # The process entries parse their own arguments, so `hil node --help` shows theirs.
     if argv and argv[0] == "node":
         return node_main(argv[1:])

@@ -21,9 +21,36 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from hil.lifetime import PARENT_PID_ENV
 from hil.scenario import Scenario
 
 GRACE_S = 5.0
+# Resident memory of one testbed process (a vehicle: numpy, numba, the sidelink stack, measured 250-275 MB
+# on the development VM; the emulator ~250 MB with its noise bank). `hil run` refuses a scenario whose
+# processes would need more than the machine has available, unless told --yes.
+PROCESS_MEMORY_MB = 270
+
+
+def available_memory_mb() -> float | None:
+    """MemAvailable of /proc/meminfo in MB (None where there is no such file)."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) / 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def memory_shortfall(scenario: Scenario) -> str | None:
+    """Why the machine cannot hold this scenario's processes (None if it can, or cannot tell)."""
+    processes = len(scenario.vehicles) + 1 + (scenario.world.kind != "none")
+    need = processes * PROCESS_MEMORY_MB
+    have = available_memory_mb()
+    if have is None or need <= have:
+        return None
+    return (f"vehicles: {len(scenario.vehicles)} vehicles make {processes} processes, about {need / 1024:.1f} GB "
+            f"at {PROCESS_MEMORY_MB} MB each, and this machine has {have / 1024:.1f} GB available")
 
 
 def free_tcp_address(host: str = "127.0.0.1") -> str:
@@ -47,34 +74,75 @@ def _spawn(args: list[str], log_path: Path, pipe_stdout: bool = False) -> subpro
     """A child `python -m hil.cli ...`; stderr (and stdout unless piped to us) goes to its log file."""
     with log_path.open("w") as log:
         # One BLAS thread per process: idle OpenBLAS threads otherwise spin on the other core.
-        env = dict(os.environ, PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+        env = dict(os.environ, PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1",
+                   **{PARENT_PID_ENV: str(os.getpid())})  # the child stops when we die (hil.lifetime)
         return subprocess.Popen([sys.executable, "-m", "hil.cli", *args], stdout=subprocess.PIPE if pipe_stdout else log,
                                 stderr=log, text=True, env=env)
 
 
-def _stop_all(processes: dict[str, subprocess.Popen], already_signalled: bool = False) -> None:
-    """Stop every child: SIGINT (unless a terminal's Ctrl-C already reached them), then SIGKILL."""
-    if already_signalled:
-        deadline = time.monotonic() + 1.0
-        while time.monotonic() < deadline and any(p.poll() is None for p in processes.values()):
+class _Terminated(Exception):
+    """SIGTERM reached the launcher: stop like Ctrl-C, exit 143."""
+
+
+class _Signals:
+    """The launcher's signal handling. While the run goes, SIGINT is KeyboardInterrupt and SIGTERM
+    raises _Terminated; once it is stopping (`stopping()`), further signals no longer interrupt the
+    writing of the results: they set `hurry`, and the children still running are killed at once
+    instead of after their grace period."""
+
+    def __init__(self) -> None:
+        self.hurry = threading.Event()
+        self._previous: dict = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._previous[signal.SIGTERM] = signal.signal(signal.SIGTERM, self._terminate)
+            self._previous[signal.SIGINT] = signal.getsignal(signal.SIGINT)
+        return self
+
+    @staticmethod
+    def _terminate(*_):
+        raise _Terminated
+
+    def _again(self, *_):
+        self.hurry.set()
+
+    def stopping(self) -> None:
+        if self._previous:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, self._again)
+
+    def __exit__(self, *exc):
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
+def _stop_all(processes: dict[str, subprocess.Popen], already_signalled: bool = False,
+              hurry: threading.Event | None = None) -> None:
+    """Stop every child: SIGINT (unless a terminal's Ctrl-C already reached them), then SIGKILL after
+    GRACE_S, or at once when `hurry` is set (a second Ctrl-C)."""
+    hurry = hurry or threading.Event()
+
+    def wait_all(seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while (time.monotonic() < deadline and not hurry.is_set()
+               and any(p.poll() is None for p in processes.values())):
             time.sleep(0.02)
+
+    if already_signalled:
+        wait_all(1.0)
     for proc in processes.values():
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)
-    deadline = time.monotonic() + GRACE_S
+    wait_all(GRACE_S)
     for proc in processes.values():
-        try:
-            proc.wait(max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
+        if proc.poll() is None:
             proc.kill()
-            proc.wait()
+        proc.wait()
 
 
 def launch(scenario_path: Path, overrides: list[str], scenario: Scenario, run_dir: Path, progress=None) -> RunOutcome:
     """Run the testbed; `progress(subframes_done)` is called as the emulator reports."""
-    from hil.plots import plot_prr_by_distance, plot_status, plot_trajectory
-    from hil.results import compute_metrics, compute_status_metrics
-
     from node.process import WARM_DONE, WARM_LOCK
 
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -108,6 +176,14 @@ def launch(scenario_path: Path, overrides: list[str], scenario: Scenario, run_di
 
     reader = threading.Thread(target=follow_emulator, daemon=True)
     reader.start()
+    with _Signals() as signals:
+        return _supervise(processes, reader, signals, scenario, run_dir, done, warm_files)
+
+
+def _supervise(processes, reader, signals, scenario, run_dir, done, warm_files) -> RunOutcome:
+    from hil.plots import plot_prr_by_distance, plot_status, plot_trajectory
+    from hil.results import compute_metrics, compute_status_metrics, json_safe
+
     code, message = 0, "completed"
     interrupted = False
     try:
@@ -123,8 +199,11 @@ def launch(scenario_path: Path, overrides: list[str], scenario: Scenario, run_di
             time.sleep(0.05)
     except KeyboardInterrupt:
         code, message, interrupted = 130, f"interrupted at subframe {done[0]}", True
+    except _Terminated:
+        code, message = 143, f"terminated (SIGTERM) at subframe {done[0]}"
     finally:
-        _stop_all(processes, already_signalled=interrupted)
+        signals.stopping()  # from here a signal hurries the stop; it never cuts the results off
+        _stop_all(processes, already_signalled=interrupted, hurry=signals.hurry)
         # Every child is gone, so the emulator's pipe is at EOF and the reader ends; closing the pipe
         # while the reader still blocks in it would deadlock on the file's lock.
         reader.join()
@@ -152,7 +231,7 @@ def launch(scenario_path: Path, overrides: list[str], scenario: Scenario, run_di
             metrics["collisions"] = json.loads(bridge.read_text())["collisions"]
         except (ValueError, KeyError):
             metrics["collisions"] = None
-    (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
+    (run_dir / "metrics.json").write_text(json.dumps(json_safe(metrics), indent=2, allow_nan=False))
     if metrics["attempts"]:
         plot_prr_by_distance(metrics, run_dir / "prr_by_distance.png", scenario.name)
     if (run_dir / "trajectory.csv").exists():

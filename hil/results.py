@@ -20,8 +20,25 @@ DISTANCE_BIN_M = 50.0
 
 
 def _read_log(path: Path) -> list[dict]:
-    with path.open(newline="") as handle:
-        return list(csv.DictReader(handle))
+    """The rows of a CSV log; a last line cut off mid-write (a process killed with SIGKILL) is dropped."""
+    text = path.read_text()
+    if text and not text.endswith("\n"):
+        text = text[:text.rfind("\n") + 1]
+    return [row for row in csv.DictReader(text.splitlines()) if None not in row.values()]
+
+
+def json_safe(value):
+    """`value` with every NaN or infinite float replaced by None, so json.dumps(allow_nan=False) writes
+    standard JSON (null) rather than the bare NaN a JSON parser refuses."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        return json_safe(value.item())
+    return value
 
 
 def _position_lookup(scenario, run_dir: Path):
@@ -46,6 +63,21 @@ def _position_lookup(scenario, run_dir: Path):
     return position
 
 
+def _heard_until(logs: dict, done: int) -> dict:
+    """{vehicle: first subframe its log cannot vouch for} for the vehicles that died without their
+    `end` row (SIGKILL): a log is flushed in batches, and a vehicle writes its TX_{k+1} row before its
+    RX_k rows, so of a log whose last row is subframe m only the receptions of subframes before m - 1
+    are surely all there. Judging the dead vehicle up to the emulator's count instead invented losses
+    (issue 10: two "channel" losses, PRR 0.998 for a perfect link)."""
+    out = {}
+    for node, rows in logs.items():
+        if any(r["event"] == "end" for r in rows):
+            continue
+        last = max((int(r["subframe"]) for r in rows), default=0)
+        out[node] = min(done, max(0, last - 1))
+    return out
+
+
 def compute_metrics(scenario, run_dir: Path, subframes_done: int | None = None) -> dict:
     """metrics.json content from `vehicle-<id>.csv` logs in run_dir (missing logs count as empty).
     Only subframes the emulator completed are judged: in an interrupted run, a vehicle may have logged
@@ -56,6 +88,7 @@ def compute_metrics(scenario, run_dir: Path, subframes_done: int | None = None) 
     logs = {node: _read_log(run_dir / f"vehicle-{node}.csv") for node in ids if (run_dir / f"vehicle-{node}.csv").exists()}
     for rows in logs.values():  # a vehicle stopped mid-subframe may not have logged what it received
         done = min([done] + [int(r["subframe"]) for r in rows if r["event"] == "end"])
+    heard_until = _heard_until(logs, done)
     transmissions = []  # (sender, subframe, subchannel, seq)
     received = set()  # (receiver, sender, seq)
     crc_failures = 0
@@ -77,7 +110,7 @@ def compute_metrics(scenario, run_dir: Path, subframes_done: int | None = None) 
     for sender, k, sub, seq in transmissions:
         p_s = position(sender, k)
         for receiver in ids:
-            if receiver == sender:
+            if receiver == sender or k >= heard_until.get(receiver, done):
                 continue
             distance = float(np.linalg.norm(p_s - position(receiver, k)))
             b = int(distance // DISTANCE_BIN_M)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
 import tomllib
 import typing
 from dataclasses import dataclass, field
@@ -21,6 +22,16 @@ from node.traffic import TrafficConfig
 # A spinning wait (run.wait) polls for up to this long before it blocks: longer than a lockstep
 # subframe's usual reply time with traffic (~2 ms), short enough that a stalled peer costs little CPU.
 SPIN_WAIT_S = 0.002
+# Bounds of what a run can take (issue 10): beyond them a process would crash or stall later, so the
+# loader refuses them, naming the key. Positions within 100 km of the origin (the longest road), speeds
+# up to 100 m/s (360 km/h, 720 km/h relative), timeouts up to an hour, seeds a numpy SeedSequence
+# takes, vehicle processes up to MAX_VEHICLES (`hil run` also checks the machine's memory).
+MAX_COORDINATE_M = 100_000.0
+MAX_SPEED_MPS = 100.0
+MAX_PEER_TIMEOUT_S = 3600.0
+MAX_SEED = 2**63 - 1
+MAX_VEHICLES = 1024
+MAX_NAME_CHARS = 100
 
 
 class ScenarioError(ValueError):
@@ -44,7 +55,10 @@ class RunConfig:
         _require(self.duration_ms >= 1, f"{at}.duration_ms", "must be at least 1")
         _require(self.mode in ("lockstep", "paced"), f"{at}.mode", "must be 'lockstep' or 'paced'")
         _require(self.wait in ("auto", "spin", "block"), f"{at}.wait", "must be 'auto', 'spin' or 'block'")
-        _require(self.peer_timeout_s > 0, f"{at}.peer_timeout_s", "must be positive")
+        _require(0 < self.peer_timeout_s <= MAX_PEER_TIMEOUT_S, f"{at}.peer_timeout_s",
+                 f"must be positive and at most {MAX_PEER_TIMEOUT_S:g} s")
+        _require(0 <= self.seed <= MAX_SEED, f"{at}.seed", f"must be in 0..{MAX_SEED} (2^63 - 1)")
+        _require(self.duration_ms <= 2**40, f"{at}.duration_ms", "must be at most 2^40 ms")
         _require(self.progress_every_ms >= 1, f"{at}.progress_every_ms", "must be at least 1")
 
 
@@ -222,6 +236,10 @@ class VehicleConfig:
         for name in ("position_m", "velocity_mps"):
             value = getattr(self, name)
             _require(len(value) == 3 and all(math.isfinite(v) for v in value), f"{at}.{name}", "must be 3 finite numbers")
+        _require(all(abs(p) <= MAX_COORDINATE_M for p in self.position_m), f"{at}.position_m",
+                 f"every coordinate must be within +-{MAX_COORDINATE_M:g} m")
+        _require(math.hypot(*self.velocity_mps) <= MAX_SPEED_MPS, f"{at}.velocity_mps",
+                 f"the speed must be at most {MAX_SPEED_MPS:g} m/s")
         _require(abs(self.cfo_ppm) <= 10, f"{at}.cfo_ppm", "must be within +-10 ppm")
         _require(0 <= self.processing_latency_ms <= 100, f"{at}.processing_latency_ms", "must be in 0..100")
         _require(self.controller in ("none", "gap_keeping"), f"{at}.controller", "must be 'none' or 'gap_keeping'")
@@ -245,9 +263,14 @@ class Scenario:
     mac: MacConfig = field(default_factory=MacConfig)
 
     def _validate(self, at: str) -> None:
-        _require(len(self.vehicles) >= 2, "vehicles", "needs at least two vehicles")
+        _require(bool(_NAME.fullmatch(self.name)) and len(self.name) <= MAX_NAME_CHARS, "name",
+                 f"must be 1-{MAX_NAME_CHARS} letters, digits, '.', '_' or '-', not starting with '.' "
+                 f"(it names the run directory), got {self.name!r}")
+        _require(2 <= len(self.vehicles) <= MAX_VEHICLES, "vehicles",
+                 f"needs 2..{MAX_VEHICLES} vehicles, got {len(self.vehicles)}")
         ids = [v.id for v in self.vehicles]
         _require(len(set(ids)) == len(ids), "vehicles", f"ids must be unique, got {ids}")
+        self._validate_traffic()
         world = self.world
         if world.kind == "none":
             _require(not self.platoons, "platoons", "need a world (world.kind = 'sumo' or 'kinematics')")
@@ -283,6 +306,28 @@ class Scenario:
                          f"beyond the {world.length_m:g} m road")
                 _require(tail >= 0, f"{at_p}.leader_start_m",
                          f"too small: the platoon's last vehicle would start {-tail:.1f} m before the road begins")
+
+    def _validate_traffic(self) -> None:
+        """Every vehicle's traffic fits the pool: its subchannel exists and its payload fits the
+        transport block of its MCS (36.213 §14.1.1: TBS of the PSSCH's PRBs), or the vehicle process
+        would fail at its first packet."""
+        from radio.sidelink import pssch
+
+        pool = self.radio.pool()
+        for i, v in enumerate(self.vehicles):
+            traffic = self.traffic_of(v)
+            if not traffic.enabled:
+                continue
+            at = f"vehicles[{i}].traffic" if v.traffic is not None else "traffic"
+            width = self.mac.subchannels_per_tx if traffic.scheduler == "mac" else 1
+            _require(width <= pool.n_subchannels, "mac.subchannels_per_tx",
+                     f"{width} subchannels, the pool has {pool.n_subchannels}")
+            _require(traffic.subchannel + width <= pool.n_subchannels, f"{at}.subchannel",
+                     f"{traffic.subchannel} is outside the pool's subchannels 0..{pool.n_subchannels - width}")
+            fmt = pssch.PsschFormat.from_mcs(traffic.mcs, pool.pssch_n_prb(width), traffic.transmission_format)
+            _require(traffic.payload_bytes * 8 <= fmt.tbs, f"{at}.payload_bytes",
+                     f"{traffic.payload_bytes} bytes do not fit the transport block of MCS {traffic.mcs} on "
+                     f"{pool.pssch_n_prb(width)} PRB ({fmt.tbs // 8} bytes)")
 
     def app_platoon(self) -> tuple[int, ...] | None:
         """The application's platoon (leader first), or None if its leader leads none."""
@@ -386,6 +431,11 @@ class Scenario:
                           accel_limits_mps2=self.world.accel_limits_mps2)
 
 
+_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]*")
+# One `--set` path segment: a key, then any number of [index] (a non-negative integer).
+_SEGMENT = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[[0-9]+\])*)")
+
+
 def _require(condition: bool, key: str, message: str) -> None:
     if not condition:
         raise ScenarioError(f"{key}: {message}")
@@ -461,24 +511,26 @@ def _join(at: str, name: str) -> str:
 
 def _set_path(document: dict, path: str, value) -> None:
     """Apply one `--set a.b[2].c=value` override to a parsed TOML document."""
-    parts = []
+    parts: list = []
     for chunk in path.split("."):
-        name, _, rest = chunk.partition("[")
-        parts.append(name)
-        while rest:
-            index, _, rest = rest.partition("]")
-            parts.append(int(index))
-            rest = rest.lstrip("[")
+        match = _SEGMENT.fullmatch(chunk)
+        if match is None:
+            raise ScenarioError(f"--set {path}: {chunk!r} is not a key or key[index] (indices are integers >= 0, "
+                                "e.g. vehicles[1].cfo_ppm)")
+        parts.append(match.group(1))
+        parts.extend(int(i) for i in re.findall(r"\[([0-9]+)\]", match.group(2)))
     target = document
     for part in parts[:-1]:
         try:
             target = target[part] if isinstance(part, int) else target.setdefault(part, {})
-        except (IndexError, TypeError, AttributeError):
-            raise ScenarioError(f"{path}: no such key to set") from None
+        except (IndexError, KeyError, TypeError, AttributeError):
+            raise ScenarioError(f"--set {path}: no such key to set") from None
     try:
+        if isinstance(parts[-1], int) and not isinstance(target, list):
+            raise TypeError
         target[parts[-1]] = value
-    except (IndexError, TypeError):
-        raise ScenarioError(f"{path}: no such key to set") from None
+    except (IndexError, KeyError, TypeError, AttributeError):
+        raise ScenarioError(f"--set {path}: no such key to set") from None
 
 
 def parse_override(text: str) -> tuple[str, object]:
@@ -500,12 +552,19 @@ def load(source: str | Path | dict, overrides: list[str] = ()) -> Scenario:
     else:
         path = Path(source)
         try:
-            document = tomllib.loads(path.read_text())
+            document = tomllib.loads(path.read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise ScenarioError(f"{path}: no such scenario file") from None
+        except IsADirectoryError:
+            raise ScenarioError(f"{path}: is a directory, not a scenario file") from None
+        except UnicodeDecodeError as error:
+            raise ScenarioError(f"{path}: not UTF-8 text (TOML is UTF-8): byte {error.start}") from None
+        except OSError as error:
+            raise ScenarioError(f"{path}: cannot read the scenario: {error.strerror or error}") from None
         except tomllib.TOMLDecodeError as error:
             raise ScenarioError(f"{path}: not valid TOML: {error}") from None
-        document.setdefault("name", path.stem)
+        # The default name is the file's, made a safe directory name (an explicit one is validated).
+        document.setdefault("name", re.sub(r"[^A-Za-z0-9._-]", "_", path.stem).lstrip(".")[:MAX_NAME_CHARS] or "scenario")
         world = document.get("world")
         if isinstance(world, dict):  # SUMO files are named relative to the scenario file
             for name in ("net_file", "route_file", "sumocfg_file"):

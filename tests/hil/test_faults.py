@@ -106,3 +106,158 @@ def test_an_unexpected_exception_in_the_emulator_is_reported_as_a_crash(tmp_path
     result = json.loads((tmp_path / "emulator.json").read_text())
     assert code == emulator.EXIT_CRASHED == result["exit_code"] == 1
     assert result["status"] == "crashed" and "RuntimeError" in result["message"]
+
+
+# ---------------------------------------------------------------------------------------------------
+# The launcher: signals, its children's lifetime, the metrics of a broken run
+# ---------------------------------------------------------------------------------------------------
+
+import os  # noqa: E402
+import signal  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+HIL = [sys.executable, "-m", "hil.cli"]
+
+
+def two_vehicles(tmp_path, duration=100_000, timeout_s=60.0, traffic=True):
+    """Vehicles 1 and 2, 50 m apart (a link that loses nothing), 300 B every 10 ms each, or silent."""
+    on = "" if traffic else "enabled = false\n"
+    body = "".join(f"[[vehicles]]\nid = {v}\nposition_m = [{x}, 0.0, 1.5]\n[vehicles.traffic]\n{on}period_ms = 10\n"
+                   f"offset_ms = {off}\nsubchannel = -1\npayload_bytes = 300\nmcs = 10\n"
+                   for v, x, off in ((1, 0, 0), (2, 50, 5)))
+    path = tmp_path / "scenario.toml"
+    path.write_text(f'name = "t"\n[run]\nduration_ms = {duration}\npeer_timeout_s = {timeout_s}\n[channel]\n'
+                    f'shadowing = false\nfading = "none"\n{body}')
+    return path
+
+
+def mine(out: Path) -> list[int]:
+    """Pids of the processes whose command line names this run directory (the launcher's children)."""
+    pids = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True).stdout.split()
+    return [int(p) for p in pids if int(p) != os.getpid()]
+
+
+@pytest.fixture
+def launched():
+    """Launchers started by a test; whatever the test's outcome, their process groups are killed."""
+    procs = []
+    yield procs
+    for proc in procs:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.communicate()
+
+
+def start_run(path, out, launched):
+    proc = subprocess.Popen([*HIL, "run", str(path), "--out", str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    launched.append(proc)
+    log = out / "vehicle-2.csv"
+    deadline = time.monotonic() + 180
+    while time.monotonic() < deadline and not (log.exists() and log.stat().st_size > 2000):
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.2)
+    return proc
+
+
+def wait_gone(out: Path, seconds: float = 30.0) -> list[int]:
+    deadline = time.monotonic() + seconds
+    while mine(out) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    return mine(out)
+
+
+def strict_json(path: Path):
+    def refuse(constant):
+        raise ValueError(f"{path.name} holds the non-JSON constant {constant}")
+
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
+@pytest.mark.processes
+def test_sigterm_stops_the_launcher_like_ctrl_c(tmp_path, launched):
+    out = tmp_path / "run"
+    proc = start_run(two_vehicles(tmp_path), out, launched)
+    proc.send_signal(signal.SIGTERM)  # the launcher alone, as a service manager or `kill` does
+    out_text, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, out_text + err
+    assert "terminated" in out_text
+    metrics = strict_json(out / "metrics.json")
+    assert not metrics["complete"] and metrics["transmissions"] > 0 and metrics["prr"] == 1.0
+    assert wait_gone(out) == []
+
+
+@pytest.mark.processes
+def test_a_second_ctrl_c_hurries_the_stop_but_keeps_the_results(tmp_path, launched):
+    out = tmp_path / "run"
+    proc = start_run(two_vehicles(tmp_path), out, launched)
+    os.killpg(proc.pid, signal.SIGINT)  # a terminal's Ctrl-C: the whole group
+    time.sleep(0.1)
+    try:
+        os.kill(proc.pid, signal.SIGINT)  # ... and an impatient second one, while the launcher stops
+    except ProcessLookupError:
+        pass
+    out_text, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, out_text + err
+    assert "Traceback" not in err
+    assert not strict_json(out / "metrics.json")["complete"]
+    assert wait_gone(out) == []
+
+
+@pytest.mark.processes
+def test_sigkill_of_the_launcher_leaves_no_orphans(tmp_path, launched):
+    # Before: the vehicles ran on until their peer timeout (60 s here). Now the kernel tells each child
+    # its parent died (PR_SET_PDEATHSIG) and it stops in an orderly way, writing its results.
+    out = tmp_path / "run"
+    proc = start_run(two_vehicles(tmp_path, timeout_s=60.0), out, launched)
+    children = set(mine(out)) - {proc.pid}
+    assert len(children) == 3  # the emulator and two vehicles
+    proc.kill()
+    proc.communicate(timeout=30)
+    assert wait_gone(out, 20.0) == []
+    assert strict_json(out / "emulator.json")["status"] == "interrupted"
+
+
+@pytest.mark.processes
+def test_kill_9_of_a_vehicle_invents_no_losses_and_metrics_are_json(tmp_path, launched):
+    # Vehicle 2's log is flushed in batches: judged up to the emulator's count, the receptions it had
+    # not flushed were counted as channel losses (PRR 0.998 for a link that loses nothing).
+    out = tmp_path / "run"
+    proc = start_run(two_vehicles(tmp_path), out, launched)
+    victim = [p for p in mine(out) if "--id 2 " in Path(f"/proc/{p}/cmdline").read_text().replace("\0", " ")]
+    os.kill(victim[0], signal.SIGKILL)
+    proc.communicate(timeout=120)
+    metrics = strict_json(out / "metrics.json")
+    assert metrics["transmissions"] > 0 and metrics["attempts"] > 0
+    assert metrics["losses"] == {"half_duplex": 0, "collision": 0, "channel": 0}
+    assert metrics["prr"] == 1.0
+    assert wait_gone(out) == []
+
+
+@pytest.mark.processes
+def test_metrics_of_a_run_with_no_traffic_are_standard_json(tmp_path):
+    out = tmp_path / "run"
+    result = subprocess.run([*HIL, "run", str(two_vehicles(tmp_path, duration=50, traffic=False)), "--out", str(out)],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    metrics = strict_json(out / "metrics.json")  # bare NaN before: no JSON parser reads it
+    assert metrics["attempts"] == 0 and metrics["prr"] is None
+
+
+def test_hil_run_refuses_more_processes_than_the_machine_can_hold(tmp_path, monkeypatch, capsys):
+    from hil import cli, launcher
+
+    monkeypatch.setattr(launcher, "available_memory_mb", lambda: 4 * 1024.0)  # a 4 GB machine
+    vehicles = "".join(f"[[vehicles]]\nid = {i}\nposition_m = [{10 * i}.0, 0.0, 1.5]\n" for i in range(40))
+    path = tmp_path / "many.toml"
+    path.write_text('name = "many"\n' + vehicles)
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    assert "40 vehicles make 41 processes" in err and "--yes" in err
+    assert not (tmp_path / "run").exists()  # nothing was started
+    assert launcher.memory_shortfall(load(two_vehicles(tmp_path))) is None
