@@ -34,8 +34,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from sumo_bridge.protocol import (ProtocolError, command_from_message, decode, encode_end, encode_error,
-                                  encode_state, encode_sync)
+from radio.iq.rejections import RejectionLog
+from sumo_bridge.protocol import (MAX_PEER_MESSAGE_BYTES, ProtocolError, command_from_message, decode, encode_end,
+                                  encode_error, encode_state, encode_sync)
 from sumo_bridge.world import World, WorldSpec, make_world
 from radio.iq.frontend import say
 
@@ -84,7 +85,8 @@ class _BridgeProcess:
         self.peers = set(self.routing) | ({b"emulator"} if settings.emulator else set())
         self.signal_code: int | None = None
         self.completed = 0
-        self.rejected: dict[str, int] = {}
+        self._rejections = RejectionLog(self.log)
+        self.rejected = self._rejections.counts  # {field: n}, exact; the log lines are rate-limited
         self.late_commands = 0
         self.late_steps = 0
         self.collisions: list[dict] = []
@@ -99,6 +101,7 @@ class _BridgeProcess:
         self.router = self.context.socket(zmq.ROUTER)
         self.router.setsockopt(zmq.LINGER, 0)
         self.router.setsockopt(zmq.ROUTER_MANDATORY, 1)
+        self.router.setsockopt(zmq.MAXMSGSIZE, MAX_PEER_MESSAGE_BYTES)  # peers send ready/command: tiny
         self._trajectory_file = None
         self._trajectory = None
 
@@ -120,8 +123,7 @@ class _BridgeProcess:
             raise _Stop(self.signal_code, "interrupted", f"{name} at step {self.completed}")
 
     def reject(self, peer: bytes, field: str, message: str) -> None:
-        self.rejected[field] = self.rejected.get(field, 0) + 1
-        self.log(f"rejected a message from {peer.decode(errors='replace')}: {message}")
+        self._rejections(field, f"rejected a message from {peer.decode(errors='replace')}: {message}")
         try:
             self.router.send_multipart([peer, encode_error(field, message)], self.zmq.NOBLOCK)
         except self.zmq.ZMQError:

@@ -49,6 +49,11 @@ import numpy as np
 from radio.iq.frontend import spin_until_readable
 
 VERSION = 1
+# zmq.MAXMSGSIZE of the sockets: a peer's ready/command is under 100 bytes; a state is ~100 bytes per
+# vehicle (STATE_ARRAYS) plus its collision pairs, so MAX_STATE_BYTES covers 1,024 vehicles (the
+# scenario limit) with every one of them in a collision. zmq drops a connection whose peer sends more.
+MAX_PEER_MESSAGE_BYTES = 4096
+MAX_STATE_BYTES = 1 << 20
 _I4 = np.dtype("<i4")
 _F8 = np.dtype("<f8")
 # name -> (dtype, values per vehicle)
@@ -118,7 +123,9 @@ def encode_end(k: int, reason: str) -> bytes:
 
 
 def encode_error(field: str, message: str) -> bytes:
-    return _pack({"type": "error", "field": field, "message": message})
+    # Cut long messages (a command's repr): the reply must stay under the peer's MAX_PEER_MESSAGE_BYTES.
+    message = message if len(message) <= 1000 else message[:1000] + "..."
+    return _pack({"type": "error", "field": str(field)[:100], "message": message})
 
 
 def encode_state(state: WorldState) -> bytes:
@@ -230,11 +237,13 @@ class BridgePeer:
         self._sub = self._context.socket(zmq.SUB)
         self._sub.setsockopt(zmq.LINGER, 0)
         self._sub.setsockopt(zmq.RCVHWM, 0)  # lockstep bounds the queue; never drop a state
+        self._sub.setsockopt(zmq.MAXMSGSIZE, MAX_STATE_BYTES)
         self._sub.setsockopt(zmq.SUBSCRIBE, b"")
         self._sub.connect(state_address)
         self._dealer = self._context.socket(zmq.DEALER)
         self._dealer.setsockopt(zmq.LINGER, 1000)  # let the last command reach a bridge still running
         self._dealer.setsockopt(zmq.ROUTING_ID, routing_id)
+        self._dealer.setsockopt(zmq.MAXMSGSIZE, MAX_PEER_MESSAGE_BYTES)  # the bridge's error replies
         self._dealer.connect(command_address)
         self._poller = zmq.Poller()
         self._poller.register(self._sub, zmq.POLLIN)
