@@ -61,6 +61,7 @@ class SumoWorld:
         self._lane_index: dict[str, tuple[int, int]] = {}
         self._last_lanes: tuple[list, list] | None = None  # lane ids and positions of the last read
         self._label = None
+        self.traci_port: int | None = None  # the TraCI port of a SUMO we started
         self.k = 0
 
     # -- starting -----------------------------------------------------------------------------------
@@ -114,8 +115,11 @@ class SumoWorld:
                 else:
                     binary = sumo_binary("sumo-gui" if spec.gui else "sumo")
                     extra = ["--start", "--quit-on-end"] if spec.gui else []
-                    traci.start([binary, *self._options(), *extra], label=self._label)
+                    self.traci_port = _free_loopback_port()
+                    traci.start([binary, *self._options(), *extra], port=self.traci_port, label=self._label)
                 self._sim = traci.getConnection(self._label)
+                if not spec.traci_host:
+                    self._check_not_listening()
             self._sim.simulationStep()  # inserts every vehicle departing at 0
         except SumoError:
             raise
@@ -135,6 +139,16 @@ class SumoWorld:
                 # libsumo direct calls are cheaper than building the subscription maps.
                 self._sim.vehicle.subscribe(s, _READ)
         return self._read()
+
+    def _check_not_listening(self) -> None:
+        """SUMO's TraCI server binds every interface (INADDR_ANY is hard-coded in its
+        src/foreign/tcpip/socket.cpp; no option names an address) from its start until the bridge
+        connects, then stops listening (it takes one client, --num-clients 1). That window is what we
+        cannot close; after it, nothing may listen, or anyone on the network could drive the run."""
+        listening = listening_addresses(self.traci_port)
+        if listening:
+            self.close()
+            raise SumoError(f"SUMO still listens for TraCI on {', '.join(listening)} after the bridge connected")
 
     def _preflight(self) -> None:
         """Load the scenario's own SUMO files once in a throw-away `sumo` process: SUMO's parser can
@@ -247,6 +261,36 @@ class SumoWorld:
             except Exception:  # SUMO already gone (killed, GUI closed): nothing left to release
                 pass
             self._sim = None
+
+
+def _free_loopback_port() -> int:
+    """A TCP port free on loopback right now, for SUMO's --remote-port (traci.start connects to localhost)."""
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def listening_addresses(port: int) -> list[str]:
+    """The local addresses with a TCP socket listening on `port` (Linux /proc/net/tcp, tcp6; [] elsewhere)."""
+    found = []
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            fields = line.split()
+            local, state = fields[1], fields[3]
+            address, _, hex_port = local.rpartition(":")
+            if state == "0A" and int(hex_port, 16) == port:  # 0A: TCP_LISTEN
+                if len(address) == 8:  # IPv4, in the kernel's byte order
+                    import socket
+
+                    address = socket.inet_ntoa(bytes.fromhex(address)[::-1])
+                found.append(f"{address}:{port}")
+    return found
 
 
 def _message(exc: Exception) -> str:

@@ -242,3 +242,31 @@ def test_attach_to_a_sumo_already_running_elsewhere(tmp_path, world_of):
         if sumo.poll() is None:
             sumo.kill()
             sumo.wait()
+
+
+def test_a_traci_sumo_listens_on_no_interface_once_the_bridge_is_connected(world_of):
+    """Issue 10: with interface = "traci" SUMO listened on 0.0.0.0. SUMO has no option for the
+    address (INADDR_ANY is hard-coded in its tcpip/socket.cpp); what the bridge can and does make sure
+    is that SUMO took the bridge as its one client and listens on nothing for the rest of the run,
+    checked here from the kernel's socket table, and that the port was picked on loopback."""
+    from sumo_bridge.sumo import listening_addresses
+
+    w = world_of(scenario(world={"interface": "traci"}, n=2))
+    w.start()
+    assert w.traci_port is not None
+    assert listening_addresses(w.traci_port) == []
+    w.step({2: 0.5})
+    assert listening_addresses(w.traci_port) == []
+
+
+def test_listening_addresses_reads_the_kernels_table():
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        sock.listen(1)
+        port = sock.getsockname()[1]
+        from sumo_bridge.sumo import listening_addresses
+
+        assert listening_addresses(port) == [f"127.0.0.1:{port}"]
+    assert listening_addresses(port) == []
