@@ -559,6 +559,8 @@ class _EmulatorProcess:
         self._rows = 0
         self.bridge = None  # sumo_bridge.protocol.BridgePeer: positions from the bridge, not constant velocity
         self._early: dict = {}  # TX_{k+1} of vehicles one subframe ahead, collected while at k
+        self._monitor = None
+        self.connections = 0  # peers whose zmq handshake succeeded
 
     # -- logging ------------------------------------------------------------------------------------
     @staticmethod
@@ -585,9 +587,24 @@ class _EmulatorProcess:
         except zmq.ZMQError as exc:
             raise _Stop(EXIT_BIND_FAILED, "bind_failed", f"cannot bind {address!r}: {exc}") from None
         self.endpoint = self.socket.getsockopt_string(zmq.LAST_ENDPOINT)
+        # zmq keeps the first peer of a routing id and silently drops a second claim's messages, so
+        # the only trace of one is its connection: every handshake is counted (read at the end).
+        self._monitor = self.socket.get_monitor_socket(zmq.EVENT_HANDSHAKE_SUCCEEDED)
         say(f"listening {self.endpoint}")
 
+    def _count_connections(self) -> None:
+        if self._monitor is None:
+            return
+        while self._monitor.poll(0):
+            self._monitor.recv_multipart()  # one event per connection handshake
+            self.connections += 1
+        self.socket.disable_monitor()
+        self._monitor.close(0)
+        self._monitor = None
+
     def close(self) -> None:
+        if self.socket is not None:
+            self._count_connections()
         if self.bridge is not None:
             self.bridge.close()
             self.bridge = None
@@ -848,6 +865,10 @@ class _EmulatorProcess:
             "rejected": dict(sorted(self.rejected.items())),
             "rejected_total": sum(self.rejected.values()),
             "missing_nodes": self.missing,
+            # One connection per vehicle is expected; more is a second claim of a routing id (zmq drops
+            # its messages), a stranger (also counted in rejected as unknown_node), or a reconnect.
+            "connections": self.connections,
+            "extra_connections": max(0, self.connections - len(self.ids)),
             "send_failures": self.send_failures,
             "noise_power_dbm": self.core.noise_power_dbm,
             "cost": {

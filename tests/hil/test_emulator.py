@@ -522,3 +522,36 @@ def test_process_mutes_an_overflowing_transmitter_and_bounds_what_it_takes(tmp_p
     err += capsys.readouterr().err
     assert err.count("node-99") == 13  # 10 in full, then every 1000th
     assert "muted TX from node 1 at subframe 0: field 'samples'" in err
+
+
+def test_process_makes_a_second_claim_of_a_routing_id_visible(tmp_path):
+    """A peer that connects as node-1 while vehicle 1 is connected: zmq keeps the first and drops the
+    second's messages without a word; emulator.json counts its connection (extra_connections)."""
+    s = scenario([0, 50], duration_ms=3, shadowing=False)
+    ctx = zmq.Context()
+    impostor = ctx.socket(zmq.DEALER)
+    impostor.setsockopt(zmq.LINGER, 0)
+    impostor.setsockopt(zmq.ROUTING_ID, routing_id(1))
+    try:
+        with Emulator(s, tmp_path) as emu, EmulatorFrontEnd(1, emu.address) as n1, EmulatorFrontEnd(2, emu.address) as n2:
+            for k in range(3):
+                for node in (n1, n2):
+                    node.transmit(k, None, 23.0)
+                if k == 0:
+                    n1.receive(0, RX_TIMEOUT_S)  # vehicle 1's connection is up and owns node-1
+                    watch = impostor.get_monitor_socket(zmq.EVENT_HANDSHAKE_SUCCEEDED)
+                    impostor.connect(emu.address)
+                    assert watch.poll(int(RX_TIMEOUT_S * 1000))  # its handshake is done: the emulator counted it
+                    impostor.disable_monitor()
+                    watch.close(0)
+                    impostor.send_multipart(raw_tx(1, 1, noise_like(3)))  # dropped by zmq
+                    n2.receive(0, RX_TIMEOUT_S)
+                    continue
+                n1.receive(k, RX_TIMEOUT_S)
+                assert n2.receive(k, RX_TIMEOUT_S).idle  # the impostor's TX never went on air
+            assert emu.join() == EXIT_OK
+    finally:
+        impostor.close(0)
+        ctx.term()
+    res = emu.results()
+    assert res["connections"] == 3 and res["extra_connections"] == 1 and res["rejected_total"] == 0
