@@ -4,9 +4,11 @@ metrics.json, plots), and, when the scenario has a world, the bridge (SUMO or th
 trajectory.csv, bridge.json).
 
 Processes start each other by command line (`python -m hil.cli emulator|node ...`), each loading the
-same scenario file with the same overrides. If any process fails, or the user presses Ctrl-C, every
-process is stopped (SIGINT, then SIGKILL after a grace period), and the metrics of what was logged so
-far are still written. Nothing is left running and no port stays bound.
+same scenario file with the same overrides. If any process fails, or the user presses Ctrl-C (or the
+launcher gets SIGTERM: exit 143), every process is stopped (SIGINT, then SIGKILL after a grace period,
+at once on a second Ctrl-C), and the metrics of what was logged so far are still written. Each child
+also stops by itself when the launcher dies, however it dies (hil.lifetime). Nothing is left running
+and no port stays bound.
 """
 from __future__ import annotations
 

@@ -468,31 +468,20 @@ def _sum_squares(v):
     return total
 
 
-@njit(cache=True, fastmath=False, nogil=True)
-def _mean_and_peak(v, n_active):
-    # (sum over the first n_active complex samples of |x|^2, max over all of |x|^2), in float64 so that
-    # samples near float32's maximum neither overflow nor lose the comparison.
-    total = 0.0
-    peak = 0.0
-    for q in range(v.size // 2):
-        p = np.float64(v[2 * q]) * v[2 * q] + np.float64(v[2 * q + 1]) * v[2 * q + 1]
-        if q < n_active:
-            total += p
-        if p > peak:
-            peak = p
-    return total, peak
-
-
 def mean_and_peak_mw(x, numerology: Numerology | None = NUMEROLOGY_20MHZ) -> tuple[float, float]:
-    """(mean |x|^2 over the transmitted part before the guard symbol, max |x|^2 over every sample), in mW.
+    """(mean |x|^2 over the transmitted part before the guard symbol, a bound on max |x|^2 over every
+    sample, at most 3 dB above it), in mW.
 
-    One pass in float64: the emulator's check of what a transmitter puts on air (`PEAK_MARGIN_DB`).
+    The emulator's check of what a transmitter puts on air (`PEAK_MARGIN_DB`); the sum in float64.
     """
     arr, n = _active(x, numerology)
-    if arr.size == 0:
+    if arr.size == 0 or n == 0:
         raise ValueError("x has no samples")
-    total, peak = _mean_and_peak(arr.view(np.float32), n)
-    return total / n, peak
+    v = arr.view(np.float32)
+    # The peak from the largest I or Q component: |x|^2 <= 2 max(|I|, |Q|)^2, an upper bound within
+    # 3 dB, from numpy's SIMD max and min (cheaper than a squared-magnitude pass).
+    top = max(float(v.max()), -float(v.min()))
+    return _sum_squares(v[:2 * n]) / n, 2.0 * top * top
 
 
 def mean_power_dbm(x, numerology: Numerology | None = NUMEROLOGY_20MHZ) -> float:
