@@ -94,6 +94,14 @@ Rules:
   a vehicle is rejected ("duplicate") and the first one kept.
   A message from a routing id that is no scenario vehicle is rejected the same way ("unknown_node")
   and never answered.
+- What a transmitter may put on air is bounded (`EmulatorCore._bounded`): a TX whose highest sample,
+  brought to its tx power, is more than PEAK_MARGIN_DB (30 dB) above radio.tx_power_dbm is muted (the
+  vehicle is on air, half duplex, radiating nothing) and counted as "on_air:peak"; samples too large
+  for the float32 filters are brought to their power in float64 first. An RX that would not be finite
+  is never sent ("rx:not_finite", IDLE instead). No frame larger than a subframe is taken
+  (zmq.MAXMSGSIZE); rejections are logged in full the first 10 times per reason, then every 1000th
+  (radio.iq.rejections); zmq handshakes are counted ("connections", "extra_connections": a second
+  claim of a routing id, whose messages zmq drops silently, shows there).
 - A stale TX (subframe k' < k, e.g. left over from a node's retry) is dropped with a warning
   ("stale_subframe"); a future one (k' > k) means the node lost lockstep: the run ends (exit 4).
 - A vehicle that has not sent TX_k within run.peer_timeout_s ends the run (exit 3) with a message
