@@ -94,6 +94,14 @@ Rules:
   a vehicle is rejected ("duplicate") and the first one kept.
   A message from a routing id that is no scenario vehicle is rejected the same way ("unknown_node")
   and never answered.
+- What a transmitter may put on air is bounded (`EmulatorCore._bounded`): a TX whose highest sample,
+  brought to its tx power, is more than PEAK_MARGIN_DB (30 dB) above radio.tx_power_dbm is muted (the
+  vehicle is on air, half duplex, radiating nothing) and counted as "on_air:peak"; samples too large
+  for the float32 filters are brought to their power in float64 first. An RX that would not be finite
+  is never sent ("rx:not_finite", IDLE instead). No frame larger than a subframe is taken
+  (zmq.MAXMSGSIZE); rejections are logged in full the first 10 times per reason, then every 1000th
+  (radio.iq.rejections); zmq handshakes are counted ("connections", "extra_connections": a second
+  claim of a routing id, whose messages zmq drops silently, shows there).
 - A stale TX (subframe k' < k, e.g. left over from a node's retry) is dropped with a warning
   ("stale_subframe"); a future one (k' > k) means the node lost lockstep: the run ends (exit 4).
 - A vehicle that has not sent TX_k within run.peer_timeout_s ends the run (exit 3) with a message
@@ -559,6 +567,8 @@ class _EmulatorProcess:
         self._rows = 0
         self.bridge = None  # sumo_bridge.protocol.BridgePeer: positions from the bridge, not constant velocity
         self._early: dict = {}  # TX_{k+1} of vehicles one subframe ahead, collected while at k
+        self._monitor = None
+        self.connections = 0  # peers whose zmq handshake succeeded
 
     # -- logging ------------------------------------------------------------------------------------
     @staticmethod
@@ -585,9 +595,24 @@ class _EmulatorProcess:
         except zmq.ZMQError as exc:
             raise _Stop(EXIT_BIND_FAILED, "bind_failed", f"cannot bind {address!r}: {exc}") from None
         self.endpoint = self.socket.getsockopt_string(zmq.LAST_ENDPOINT)
+        # zmq keeps the first peer of a routing id and silently drops a second claim's messages, so
+        # the only trace of one is its connection: every handshake is counted (read at the end).
+        self._monitor = self.socket.get_monitor_socket(zmq.EVENT_HANDSHAKE_SUCCEEDED)
         say(f"listening {self.endpoint}")
 
+    def _count_connections(self) -> None:
+        if self._monitor is None:
+            return
+        while self._monitor.poll(0):
+            self._monitor.recv_multipart()  # one event per connection handshake
+            self.connections += 1
+        self.socket.disable_monitor()
+        self._monitor.close(0)
+        self._monitor = None
+
     def close(self) -> None:
+        if self.socket is not None:
+            self._count_connections()
         if self.bridge is not None:
             self.bridge.close()
             self.bridge = None
@@ -848,6 +873,10 @@ class _EmulatorProcess:
             "rejected": dict(sorted(self.rejected.items())),
             "rejected_total": sum(self.rejected.values()),
             "missing_nodes": self.missing,
+            # One connection per vehicle is expected; more is a second claim of a routing id (zmq drops
+            # its messages), a stranger (also counted in rejected as unknown_node), or a reconnect.
+            "connections": self.connections,
+            "extra_connections": max(0, self.connections - len(self.ids)),
             "send_failures": self.send_failures,
             "noise_power_dbm": self.core.noise_power_dbm,
             "cost": {
