@@ -40,8 +40,9 @@ Simplifications:
 - one RSRP threshold for every (prio_TX, prio_RX) pair instead of the 64-entry Th_{a,b} table;
 - step 5 applies to our own transmissions only: a subframe never reported (before the MAC started,
   or skipped by the caller) is not treated as unmonitored, it just gives no SCI and no S-RSSI
-  sample; a candidate with no S-RSSI sample at all has E = 0 (the vehicle reports every subframe it
-  did not transmit in, idle ones at the receiver's noise floor, node.process.VehicleRadio.hear);
+  sample; a candidate with no S-RSSI sample at all (the first 100 ms) gets the lowest E of the
+  others, so it ranks with the best known, ties at random (the vehicle reports every subframe it did
+  not transmit in, idle ones at the receiver's noise floor, node.process.VehicleRadio.hear);
 - if raising Th cannot free 20 % (half duplex alone excludes too much) S_B is what is left, and if
   nothing is left every candidate; ties in E are broken at random;
 - a newer packet replaces one still waiting (status updates: only the newest is worth sending);
@@ -356,7 +357,7 @@ class SpsMac:
         S-RSSI of subchannels x .. x+L-1 over the monitored subframes y - P_step j (P_TX >= 100 ms or a
         one-shot) or y - P'_TX j (P_TX < 100 ms) in the sensing window; shape (T2 - T1 + 1, n_x), rows
         y = n+T1 .. n+T2. Every monitored subframe counts, idle ones too (the node reports those at
-        its noise floor); a candidate with no monitored instant has E = 0."""
+        its noise floor); a candidate with no monitored instant gets the lowest E of the others."""
         cfg = self.config
         p_tx = cfg.rri_ms if reservation_ms is None else reservation_ms
         w = cfg.sensing_window_ms
@@ -365,9 +366,14 @@ class SpsMac:
         period = P_STEP if p_tx >= P_STEP or p_tx == 0 else p_tx
         instants = ys[:, None] - period * np.arange(1, w // period + 2)[None, :]
         r = instants % w
-        sensed = (instants >= n - w) & (instants < n) & (self._sensed_k[r] == instants)
+        sensed = (instants >= max(n - w, 0)) & (instants < n) & (self._sensed_k[r] == instants)
         per_sub = np.where(sensed[:, :, None], self._rssi_mw[r], 0.0).sum(axis=1)
         cum = np.concatenate([np.zeros((len(ys), 1)), np.cumsum(per_sub, axis=1)], axis=1)
         band = cum[:, cfg.subchannels_per_tx:] - cum[:, :n_x]
-        count = sensed.sum(axis=1)[:, None] * cfg.subchannels_per_tx
-        return np.where(count > 0, band / np.maximum(count, 1), 0.0)
+        count = sensed.sum(axis=1)
+        e = band[count > 0] / (count[count > 0, None] * cfg.subchannels_per_tx)
+        # No monitored instant (the first 100 ms of a run): no information, so as good as the best
+        # candidate known, ties at random. E = 0 would rank the unknown first and crowd every early
+        # selection into the near end of the window, where the run began.
+        return np.where(count[:, None] > 0, band / np.maximum(count, 1)[:, None] / cfg.subchannels_per_tx,
+                        e.min() if e.size else 0.0)

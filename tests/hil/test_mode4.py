@@ -31,3 +31,30 @@ def test_sensing_cuts_collisions_against_random_selection(tmp_path):
     # keeps doing so; sensing avoids others' reservations once it has heard them (the first selections,
     # with nothing sensed yet, still collide until their counters run out).
     assert losses[True]["collision"] < 0.6 * losses[False]["collision"]
+
+
+def test_a_collision_on_any_subchannel_of_an_allocation_is_a_collision(tmp_path):
+    """Vehicle 1 sends on subchannels 0-1 (L_subCH = 2), vehicle 2 on subchannel 1 alone, in the same
+    subframe; vehicle 3 decodes neither. The allocations overlap in subchannel 1: both losses at 3
+    are collisions (comparing first subchannels only, 0 against 1, called them channel losses)."""
+    import csv
+
+    from hil.results import compute_metrics
+    from hil.scenario import load
+    from node.process import LOG_FIELDS
+
+    scenario = load({"run": {"duration_ms": 10}, "channel": {"shadowing": False},
+                     "vehicles": [{"id": 1}, {"id": 2, "position_m": [10.0, 0.0, 1.5]},
+                                  {"id": 3, "position_m": [20.0, 0.0, 1.5]}]})
+    rows = {1: [dict(subframe=5, event="tx", seq=0, subchannel=0, n_subchannels=2, created_subframe=5)],
+            2: [dict(subframe=5, event="tx", seq=0, subchannel=1, n_subchannels=1, created_subframe=5)],
+            3: []}
+    for vehicle, events in rows.items():
+        with (tmp_path / f"vehicle-{vehicle}.csv").open("w", newline="") as handle:
+            log = csv.DictWriter(handle, fieldnames=LOG_FIELDS)
+            log.writeheader()
+            log.writerows(events + [dict(subframe=10, event="end")])
+    metrics = compute_metrics(scenario, tmp_path)
+    # each transmission is judged at 2 receivers: 1 and 2 are each on air (half duplex), 3 hears a collision
+    assert metrics["losses"] == {"half_duplex": 2, "collision": 2, "channel": 0}
+    assert metrics["occupancy"]["subchannel_utilisation"] == 3 / (10 * 2)

@@ -16,7 +16,7 @@ def run(tmp_path, mode):
     result = subprocess.run([*HIL, "run", str(SDR2), "--out", str(out), "--set", "run.duration_ms=1200",
                              "--set", f"app.mode={mode}"], capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stdout + result.stderr
-    return json.loads((out / "metrics.json").read_text()), result.stdout
+    return json.loads((out / "metrics.json").read_text()), result.stdout, out
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +26,7 @@ def runs(tmp_path_factory):
 
 
 def test_baseline_sends_a_status_every_10_ms_and_keeps_the_gap(runs):
-    metrics, stdout = runs["baseline"]
+    metrics, stdout, _ = runs["baseline"]
     follower = metrics["status"]["followers"]["2"]
     assert follower["status_packets_per_s"] == pytest.approx(100.0, abs=1.0)
     assert follower["error_p95"] < 0.15 and follower["max_gap_shortfall_m"] < 0.3
@@ -57,3 +57,24 @@ def test_timestamps_keep_both_ends_aligned_under_processing_latency(tmp_path):
         assert result.returncode == 0, result.stdout + result.stderr
         aligned[timestamps] = json.loads((out / "metrics.json").read_text())["status"]["followers"]["2"]["aligned_fraction"]
     assert aligned["true"] > 0.7 and aligned["false"] < 0.3
+
+
+def test_channel_use_counts_mac_transmissions_and_messages_apart(runs):
+    """all_packets_per_s is the follower's MAC transmissions (its log's tx rows), messages_per_s the
+    application messages they carried; the leader's confirmation repeats each take a transmission."""
+    import csv
+
+    metrics, _, out = runs["predictive"]
+    follower = metrics["status"]["followers"]["2"]
+    with (out / "vehicle-2.csv").open() as handle:
+        tx = sum(1 for r in csv.DictReader(handle) if r["event"] == "tx" and int(r["subframe"]) < 1200)
+    assert follower["all_packets_per_s"] == pytest.approx(tx / 1.2)
+    assert follower["messages_per_s"] == pytest.approx(sum(follower["sent"].values()) / 1.2)
+    assert follower["all_packets_per_s"] <= follower["messages_per_s"]
+    leader = json.loads((out / "app-1.json").read_text())
+    assert leader["sent"]["confirmation"] >= 30  # three per accepted calibration
+    assert leader["on_air"]["transmissions"] >= leader["sent"]["confirmation"]  # each repeat on its own
+    assert metrics["status"]["leader_channel"]["transmissions_per_s"] == pytest.approx(
+        leader["on_air"]["transmissions"] / 1.2, rel=0.02)
+    # the gap shortfall is judged from the follower's first command on (1 ms samples), not before
+    assert follower["gap_shortfall_from_ms"] == json.loads((out / "app-2.json").read_text())["first_command_ms"] > 0

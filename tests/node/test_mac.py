@@ -291,6 +291,23 @@ def test_sensing_reduces_collisions_against_random_selection():
     assert rate_sensed < 0.3 * rate_random
 
 
+def test_a_candidate_with_nothing_monitored_ranks_with_the_best_known_not_below_it():
+    """In the first 100 ms of a run the candidates y < 100 have no monitored instant y - 100 j. Given
+    E = 0 they ranked before every sensed idle resource (at the noise floor, now that idle subframes
+    are reported), so every early selection crowded into the window's near end (12 vehicles: two
+    pairs collided for 1.4 s). With no information they take the lowest E known; ms -1 is before
+    the run, not a monitored subframe of 0 mW."""
+    mac = SpsMac(MacConfig(rri_ms=100, t2=100), 2, 1)
+    feed(mac, 0, 50, rssi_dbm=lambda k: np.array([-98.0, -60.0 if k == 20 else -98.0]))
+    e = 10 * np.log10(mac.average_s_rssi_mw(50))  # rows y = 51 .. 150
+    assert np.allclose(e[:49], -98.0)  # y = 51 .. 99: nothing monitored, as good as the best known
+    assert e[120 - 51, 1] == pytest.approx(-60.0)  # y = 120: its instant 20 was busy on subchannel 1
+    assert np.allclose(np.delete(e[49:], 120 - 100, axis=0), -98.0)  # y = 100 .. 150 otherwise: idle
+    picks = [as_set(mac.candidate_resources(50).s_b) for _ in range(50)]
+    near = sum(y < 100 for p in picks for y, _ in p) / sum(len(p) for p in picks)
+    assert 0.35 < near < 0.65  # 98 of the 198 idle-or-unknown candidates lie before y = 100
+
+
 # (9) configuration --------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("field, value", [
