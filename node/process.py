@@ -9,7 +9,8 @@ subframe's critical path (the bridge applies command_k before its step k+1).
 
 What goes on air comes from the platoon application (node.app: parallel communications at a
 follower, recovery and CACC at the leader) scheduled by the Mode 4 MAC (node.mac: grant before
-TX_k, sensing after RX_k; RX_k's frames reach the application in ms k+1), or from the periodic
+TX_k, sensing after RX_k, an IDLE RX_k at the noise floor; RX_k's frames reach the application
+in ms k+1; node.outbox between them), or from the periodic
 generator (node.traffic), on its own subchannel or through the MAC.
 
 The event log `vehicle-<id>.csv` is written as the run goes (flushed every 100 subframes and on every

@@ -2,7 +2,7 @@
 Secs. 2 and 3), a pure functional core: no sockets, clock or files.
 
 - `config`: PredictiveConfig (T_model, check interval, threshold delta, LMS window, confirmation
-  timeout and repeats, T_correction, sensor noise, the three alignment switches).
+  timeout and repeats, T_correction, sensor noise, the alignment and repair switches).
 - `model`: eq. "lms" (A = W S^+) and the one-step prediction [d, v](t) = A s(t-1), a held.
 - `track`: the estimate recursion both ends run (eqs. s-hat, s-hat'), bit-identical by construction.
 - `messages`: status, calibration, confirmation and correction packets as compact structs.

@@ -17,20 +17,47 @@ def scenario(path, sensing: bool):
     return path
 
 
+SETTLED_MS = 1600  # every first reservation (counter <= 15, 100 ms apart) has been reselected by then
+
+
+def losses_from(run_dir, scenario_path, start_ms):
+    """metrics.json's losses, judging only the transmissions from start_ms on (the logs filtered)."""
+    import csv
+
+    from hil.results import compute_metrics
+    from hil.scenario import load
+    from node.process import LOG_FIELDS
+
+    settled = run_dir.parent / f"{run_dir.name}-from-{start_ms}"
+    settled.mkdir()
+    for log in run_dir.glob("vehicle-*.csv"):
+        with log.open(newline="") as handle:
+            rows = [r for r in csv.DictReader(handle) if int(r["subframe"]) >= start_ms]
+        with (settled / log.name).open("w", newline="") as handle:
+            writer = csv.DictWriter(handle, fieldnames=LOG_FIELDS)
+            writer.writeheader()
+            writer.writerows(rows)
+    return compute_metrics(load(scenario_path), settled)["losses"]
+
+
 def test_sensing_cuts_collisions_against_random_selection(tmp_path):
-    losses = {}
+    losses, settled = {}, {}
     for sensing in (True, False):
         out = tmp_path / f"sensing-{sensing}"
-        result = subprocess.run([*HIL, "run", str(scenario(tmp_path / f"{sensing}.toml", sensing)), "--out", str(out)],
-                                capture_output=True, text=True, timeout=600)
+        path = scenario(tmp_path / f"{sensing}.toml", sensing)
+        result = subprocess.run([*HIL, "run", str(path), "--out", str(out)], capture_output=True, text=True, timeout=600)
         assert result.returncode == 0, result.stdout + result.stderr
         metrics = json.loads((out / "metrics.json").read_text())
         assert metrics["transmissions"] >= 12 * 29  # every packet found a resource
         losses[sensing] = metrics["losses"]
+        settled[sensing] = losses_from(out, path, SETTLED_MS)
     # Random selection over 2 subchannels x 100 subframes collides ~5 % of the time per packet and
-    # keeps doing so; sensing avoids others' reservations once it has heard them (the first selections,
-    # with nothing sensed yet, still collide until their counters run out).
-    assert losses[True]["collision"] < 0.6 * losses[False]["collision"]
+    # keeps doing so. Sensing cannot avoid the first selections, made before anyone was heard: two
+    # vehicles that pick the same resource then keep colliding until a counter (5-15) runs out, which
+    # alone decides a 3 s total (seed 5: one pair, 6 periods before issue 10's idle sensing, 14 after).
+    # Once every first reservation has been reselected, sensing avoids what it has heard.
+    assert losses[False]["collision"] > 100
+    assert settled[True]["collision"] < 0.3 * settled[False]["collision"]
 
 
 def test_a_collision_on_any_subchannel_of_an_allocation_is_a_collision(tmp_path):
