@@ -55,9 +55,11 @@ def stages(pool, tx, samples) -> None:
     data_first = pool.pssch_first_prb(tx.subchannel, n_subchannels) * SUBCARRIERS_PER_RB
     _, n_id_x = pscch.encode(pack(tx.sci, pool.riv_bits))
     control_ref, data_ref = pscch_dmrs(tx.pscch_cyclic_shift), pssch_dmrs(n_id_x, 0, fmt.n_prb)
-    h_c, nv_c, _ = estimate_data_channel(grid, control_first, control_ref)
+    h_c, nv_c, _, ev_c = estimate_data_channel(grid, control_first, control_ref)
+    nv_c = nv_c + ev_c
     y_c, nv_c = equalize_data(grid, control_first, h_c, nv_c)
-    h_d, nv_d, _ = estimate_data_channel(grid, data_first, data_ref)
+    h_d, nv_d, _, ev_d = estimate_data_channel(grid, data_first, data_ref)
+    nv_d = nv_d + ev_d
     y_d, nv_d = equalize_data(grid, data_first, h_d, nv_d)
     empty = next(m for m in range(pool.n_subchannels) if m != tx.subchannel)
     tx_grid = tx_chain.grid([tx], 0)

@@ -44,6 +44,10 @@ def _link_parser(sub) -> None:
     p.add_argument("--subchannel-size", type=int, default=26, help="RB per subchannel (paper: 26 -> 24-RB PSSCH)")
     p.add_argument("--channel", default="awgn", choices=CHANNELS)
     p.add_argument("--speed-kmh", type=float, default=0.0, help="relative speed for the Doppler at 5.9 GHz")
+    p.add_argument("--doppler-spectrum", default="clarke", choices=("clarke", "v2v"),
+                   help="fading Doppler spectrum: clarke (one end moving) or v2v (both, equal speeds)")
+    p.add_argument("--receiver", default="estimated", choices=("estimated", "genie"),
+                   help="pscch/pssch: DMRS channel estimation, or the fading generator's true channel")
     p.add_argument("--k-factor-db", type=float, default=10.0, help="Rician K factor")
     p.add_argument("--cfo-hz", type=float, default=0.0)
     p.add_argument("--delay-samples", type=int, default=0)
@@ -76,7 +80,7 @@ def run_link(args) -> int:
             algorithm=args.algorithm, mcs=args.mcs, transmission_format=args.transmission_format,
             payload_bytes=args.payload_bytes, n_subchannels=args.subchannels, pool=pool, channel=args.channel,
             speed_mps=args.speed_kmh / 3.6, k_factor_db=args.k_factor_db, cfo_hz=args.cfo_hz,
-            delay_samples=args.delay_samples,
+            delay_samples=args.delay_samples, doppler_spectrum=args.doppler_spectrum, receiver=args.receiver,
         )
         if config.experiment in ("tbcc", "turbo") and config.k > 2000:
             config = replace(config, frames_per_batch=4)

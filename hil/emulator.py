@@ -343,12 +343,17 @@ class EmulatorCore:
             name = self.scenario.channel.fading
             v = self._start_velocities
             fd = doppler_hz(float(np.linalg.norm(v[i] - v[j])), self.carrier_hz)
+            spectrum = {}
+            if self.scenario.channel.doppler_spectrum == "v2v":  # both ends move: f1 + f2 from their own speeds
+                slow, fast = sorted(float(np.linalg.norm(v[n])) for n in (i, j))
+                fd = doppler_hz(slow + fast, self.carrier_hz)
+                spectrum = {"doppler_spectrum": "v2v", "v2v_speed_ratio": slow / fast if fast else 1.0}
             rng = np.random.SeedSequence((self.seed, FADING_STREAM, self.ids[i], self.ids[j]))
             if name in ("rayleigh", "rician"):
                 k = self.scenario.channel.k_factor_db if name == "rician" else None
-                ch = FadingChannel("flat", fd, self.sample_rate_hz, rng, k_factor_db=k)
+                ch = FadingChannel("flat", fd, self.sample_rate_hz, rng, k_factor_db=k, **spectrum)
             else:
-                ch = FadingChannel(name.upper(), fd, self.sample_rate_hz, rng)
+                ch = FadingChannel(name.upper(), fd, self.sample_rate_hz, rng, **spectrum)
             self._fading[(i, j)] = ch
         return ch
 

@@ -83,6 +83,7 @@ class ChannelConfig:
     path_loss: str = "tr36885_highway"
     shadowing: bool = True
     fading: str = "none"  # none, rayleigh, rician, epa, eva, etu
+    doppler_spectrum: str = "clarke"  # clarke (one end moving) or v2v (both, Akki & Haber; radio/channel/fading.py)
     k_factor_db: float = 10.0
     propagation_delay: bool = True
     cfo: bool = True
@@ -93,6 +94,7 @@ class ChannelConfig:
         _require(self.path_loss in PATH_LOSS_MODELS, f"{at}.path_loss", f"must be one of {sorted(PATH_LOSS_MODELS)}")
         fadings = ("none", "rayleigh", "rician", "epa", "eva", "etu")
         _require(self.fading in fadings, f"{at}.fading", f"must be one of {fadings}")
+        _require(self.doppler_spectrum in ("clarke", "v2v"), f"{at}.doppler_spectrum", "must be clarke or v2v")
 
 
 @dataclass(frozen=True)

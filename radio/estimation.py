@@ -21,6 +21,7 @@ from functools import lru_cache
 
 import numpy as np
 from numba import njit
+from scipy import special
 from scipy.signal.windows import dpss
 
 from radio.dmrs import base_sequence, pscch_dmrs, pssch_dmrs  # noqa: F401  (re-exported)
@@ -93,6 +94,8 @@ class ChannelEstimate:
     rsrp: linear average channel power per DMRS resource element with the noise removed (the
       PSSCH-RSRP quantity of 36.214 §5.1.29 in grid units; 0 when nothing but noise was received).
     cfo_hz: common phase rotation rate across the DMRS symbols (residual CFO plus Doppler shift).
+    error_var: (14,) the estimate's error variance per RE on every symbol (Wiener error of the time
+      interpolation at its design Doppler, noise included); the equaliser's noise is noise_var + error_var.
 
     snr_db is a good detection metric: a wrong PSCCH cyclic shift or an empty allocation gives a
     channel outside the kept delay window, hence rsrp ~ 0. Gate decoding on it: an allocation with no
@@ -104,6 +107,7 @@ class ChannelEstimate:
     noise_var: float
     rsrp: float
     cfo_hz: float
+    error_var: np.ndarray
 
     @property
     def snr_db(self) -> float:
@@ -169,46 +173,45 @@ def _centring(m: int, centre: float) -> np.ndarray:
     return c
 
 
-# Time models, simplest first: a polynomial of degree 0 or 1 fitted over the 4 DMRS symbols by least
-# squares (averaging: up to 6 dB less estimation noise), or linear interpolation between them.
-INTERPOLATE = 2
-# A fit is kept while its residual stays below this multiple of the residual noise alone would leave.
-_FIT_TOLERANCE = 2.0
+# Time interpolation: LMMSE (Wiener) over the 4 DMRS symbols with the Jakes correlation
+# J0(2 pi f_D tau) (Clarke's spectrum; Li, Cimini & Sollenberger, IEEE Trans. Commun. 46(7), 1998, for
+# the OFDM pilot form), for the design Doppler f_D of this ladder that maximises the Gaussian likelihood
+# of the subframe's own DMRS estimates. 2.75 kHz is 500 km/h relative at 5.9 GHz; the DMRS symbols,
+# 214 us apart, sample a spectrum of +-2.33 kHz without aliasing.
+WIENER_DOPPLERS_HZ = (0.0, 100.0, 200.0, 300.0, 400.0, 500.0, 650.0, 800.0, 1000.0, 1200.0, 1400.0, 1600.0,
+                      1800.0, 2000.0, 2250.0, 2500.0, 2750.0)
 
 
-@lru_cache(maxsize=4)
-def _fit_matrix(degree: int, at: tuple | None = None) -> np.ndarray:
-    """Least-squares polynomial fit over the DMRS times, evaluated at `at` (default: the DMRS times)."""
-    td = (_DMRS_TIME_S - _DMRS_TIME_S.mean()) / DMRS_SPACING_S
-    t = td if at is None else (np.asarray(at) - _DMRS_TIME_S.mean()) / DMRS_SPACING_S
-    v = np.vander(td, degree + 1)
-    return np.vander(t, degree + 1) @ np.linalg.pinv(v)
+# Log-likelihood (in the pooled units of _estimate_kernel) by which undoing the receiver's CP-based CFO
+# correction is preferred. A real oscillator offset, corrected, leaves a near-static channel that is
+# likelier by orders of magnitude more; a Doppler spread's "correction" is a shift fitted to the same
+# subframe, which makes the DMRS look slightly smoother while it aliases the spectrum. Measured at
+# 280 km/h, 24 dB, BLER EVA / flat Rayleigh: margin 0 0.06 / 0.10, margin 3 or 10 0.025 / 0.055-0.06,
+# always undoing 0.025 / 0.055 (and a 1.5 kHz CFO still decodes without error at 15 dB).
+UNDO_MARGIN = 10.0
 
 
-@lru_cache(maxsize=4)
-def _time_weights(model: int = INTERPOLATE) -> np.ndarray:
-    """(14, 4) weights from the DMRS symbols to every symbol: a polynomial fit of degree `model`, or
-    linear interpolation (ends extrapolated)."""
-    if model != INTERPOLATE:
-        w = _fit_matrix(model, tuple(SYMBOL_TIME_S))
-        w.setflags(write=False)
-        return w
-    t, td = SYMBOL_TIME_S, _DMRS_TIME_S
-    w = np.zeros((SYMBOLS_PER_SUBFRAME, _N_DMRS))
-    for l in range(SYMBOLS_PER_SUBFRAME):
-        # Segment between DMRS j and j+1; the first and last segments are continued outwards.
-        j = int(np.clip(np.searchsorted(td, t[l]) - 1, 0, _N_DMRS - 2))
-        a = (t[l] - td[j]) / (td[j + 1] - td[j])
-        w[l, j] = 1.0 - a
-        w[l, j + 1] = a
-    w.setflags(write=False)
-    return w
+def _jakes(doppler_hz: float, lag_s: np.ndarray) -> np.ndarray:
+    return special.j0(2.0 * np.pi * doppler_hz * np.abs(lag_s))
 
 
-# (3, 14, 4): time weights of the degree-0 fit, the degree-1 fit and interpolation; (2, 4, 4): the fits'
-# projectors on the DMRS times, for the residual test.
-_TIME_MODELS = np.stack([_time_weights(0), _time_weights(1), _time_weights(INTERPOLATE)])
-_FIT_PROJECTORS = np.stack([_fit_matrix(0), _fit_matrix(1)])
+@lru_cache(maxsize=1)
+def _wiener_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per design Doppler: the eigenvectors U (4, 4) and eigenvalues lam (4,) of the DMRS correlation
+    R = J0(2 pi f_D (t_s - t_t)), and A = r(t_l)^T U (14, 4), r(t_l) the correlation of every symbol with
+    the DMRS symbols. Then with nu = noise / signal power, the Wiener weights are
+    W = A diag(1 / (lam + nu)) U^T and the relative error at symbol l is 1 - sum_i A_li^2 / (lam_i + nu)."""
+    vecs, vals, proj = [], [], []
+    for f in WIENER_DOPPLERS_HZ:
+        r_dd = _jakes(f, _DMRS_TIME_S[:, None] - _DMRS_TIME_S[None, :])
+        lam, u = np.linalg.eigh(r_dd)
+        vecs.append(u)
+        vals.append(np.clip(lam, 0.0, None))
+        proj.append(_jakes(f, SYMBOL_TIME_S[:, None] - _DMRS_TIME_S[None, :]) @ u)
+    tables = (np.array(vecs), np.array(vals), np.array(proj))
+    for t in tables:
+        t.setflags(write=False)
+    return tables
 
 
 def estimate_channel(rx_dmrs, ref_dmrs, *, delay_window: tuple[float, float] = DEFAULT_DELAY_WINDOW,
@@ -228,15 +231,19 @@ def estimate_channel(rx_dmrs, ref_dmrs, *, delay_window: tuple[float, float] = D
     less estimation noise than LS for 1-2 PRB and 11-12 dB for 48-100 PRB.
     Noise: the LS energy outside the kept subspace divided by its 4 (M - K) dimensions, an unbiased
     estimate whatever the Doppler (differences between DMRS symbols would also count channel change).
-    Time: the common rotation across the DMRS symbols (residual CFO + Doppler shift, within
-    +-2.33 kHz) is removed. If a constant, else a straight line, fitted over the 4 DMRS symbols leaves
-    a residual that estimation noise explains, that fit is used (averaging: at low SNR and Doppler
-    this is worth ~0.8 dB of PSSCH BLER); otherwise the estimate is interpolated linearly between DMRS
-    symbols and extrapolated
-    linearly from the nearest pair at the ends (symbols 0, 1, 12, 13), then the rotation restored.
-    Removing the rotation first is what makes linear interpolation work at Doppler shifts near 2 kHz
-    (154 degrees between DMRS symbols); extrapolation rather than hold keeps the trend of a fading
-    channel at the subframe ends, at a noise gain of at most 3.2 on an already smoothed estimate.
+    Time: LMMSE (Wiener) interpolation over the 4 DMRS symbols with the Jakes correlation
+    J0(2 pi f_D tau), f_D the design Doppler of WIENER_DOPPLERS_HZ (0 .. 2.75 kHz) under which the
+    subframe's own DMRS coefficients are most likely (a per-subframe Doppler estimate; at low SNR and
+    Doppler it averages the 4 DMRS, at high Doppler it interpolates and extrapolates along the Jakes
+    process). With track_rotation, removing the common rotation across the DMRS symbols (residual CFO
+    + Doppler shift, within +-2.33 kHz) first is a second candidate model, taken when it is likelier:
+    it is what follows a pure rotation near 2 kHz (154 degrees between DMRS symbols).
+    error_var is the design's Wiener error per symbol, 1 - r_l^T (R + nu I)^-1 r_l times the channel
+    power, nu the noise-to-signal ratio of the smoothed estimates: noise and interpolation error, for
+    the equaliser's noise variance. Measured without noise (flat Rayleigh, 40 subframes), the mean
+    error on the data symbols went from -16 / -3 / +1 dB relative to the channel (linear
+    interpolation, 140 / 280 / 500 km/h) to -28 / -12 / -2 dB; the ends (symbols 0, 1, 12) are the
+    worst, being extrapolated (at 280 km/h: -3, -10, -10 dB).
     """
     # validate=False is for callers whose inputs are checked already (the receiver's grid, cached DMRS).
     rx, ref = _check_dmrs_pair(rx_dmrs, ref_dmrs) if validate else (rx_dmrs, ref_dmrs)
@@ -244,9 +251,10 @@ def estimate_channel(rx_dmrs, ref_dmrs, *, delay_window: tuple[float, float] = D
     if not (math.isfinite(lo) and math.isfinite(hi) and -0.5 < lo < hi < 0.5):
         raise ValueError(f"delay_window must be (lo, hi) with -0.5 < lo < hi < 0.5 (units of T_u), got {delay_window}")
     plan = _plan(rx.shape[1], round(0.5 * (lo + hi), 12), round(0.5 * (hi - lo), 12))
-    h, h_dmrs, noise_var, signal_power, cfo_hz = _estimate_kernel(
-        rx, ref, *plan, track_rotation, _ALL_SYMBOLS)
-    return ChannelEstimate(h=h, h_dmrs=h_dmrs, noise_var=noise_var, rsrp=signal_power, cfo_hz=cfo_hz)
+    h, h_dmrs, noise_var, signal_power, cfo_hz, error_var = _estimate_kernel(
+        rx, ref, *plan, track_rotation, 0.0, UNDO_MARGIN, _ALL_SYMBOLS)
+    return ChannelEstimate(h=h, h_dmrs=h_dmrs, noise_var=noise_var, rsrp=signal_power, cfo_hz=cfo_hz,
+                           error_var=error_var)
 
 
 _ALL_SYMBOLS = np.arange(SYMBOLS_PER_SUBFRAME)
@@ -262,19 +270,26 @@ def _plan(m: int, centre: float, half_width: float) -> tuple:
     # Shift the delay window to be centred on zero so the real DPSS basis applies.
     centring = _centring(m, centre)
     return (centring, centring.astype(np.complex64), basis_t, basis_t.astype(np.float32), ratios, half_width,
-            _TIME_MODELS, _FIT_PROJECTORS, SYMBOL_TIME_S, _DMRS_TIME_S, DMRS_SPACING_S, _FIT_TOLERANCE,
-            _NOISE_FLOOR_REL, _TINY)
+            *_wiener_tables(), SYMBOL_TIME_S, _DMRS_TIME_S, DMRS_SPACING_S, _NOISE_FLOOR_REL, _TINY)
 
 
-def estimate_data_channel(grid: np.ndarray, first: int, ref_dmrs: np.ndarray) -> tuple[np.ndarray, float, float]:
-    """The receiver's estimate_channel of the allocation at subcarriers first .. first + M of a
+def estimate_data_channel(grid: np.ndarray, first: int, ref_dmrs: np.ndarray, rotation_hint_hz: float = 0.0
+                          ) -> tuple[np.ndarray, float, float, np.ndarray]:
+    """The receiver's channel estimate of the allocation at subcarriers first .. first + M of a
     demodulated grid (14, K) with the default delay window: (h on the 9 data symbols, noise_var,
-    rsrp), read from the grid without copies. No validation: the demodulator's grid is finite and the
-    cached DMRS tables are unit-modulus."""
+    rsrp, error_var on the 9 data symbols), read from the grid without copies; equalise with
+    noise_var + error_var. No validation: the demodulator's grid is finite and the cached DMRS tables
+    are unit-modulus.
+
+    Unlike estimate_channel's default, the rotation the DMRS show is not a candidate of the time
+    model (under a Doppler spread it is mostly the realisation's, and removing it aliases: measured
+    BLER at EVA 280 km/h, 24 dB, 0.25 with it, 0.17 without); rotation_hint_hz is: the receiver passes
+    minus the CP-based CFO correction it applied to the subframe, which a Doppler spread, not an
+    oscillator offset, may have caused (the likelihood chooses between undoing it and not)."""
     m = ref_dmrs.shape[1]
-    h, _, noise_var, signal_power, _ = _estimate_kernel(
-        grid[_DMRS_ROWS, first:first + m], ref_dmrs, *_default_plan(m), True, _DATA_ROWS)
-    return h, noise_var, signal_power
+    h, _, noise_var, signal_power, _, error_var = _estimate_kernel(
+        grid[_DMRS_ROWS, first:first + m], ref_dmrs, *_default_plan(m), False, rotation_hint_hz, UNDO_MARGIN, _DATA_ROWS)
+    return h, noise_var, signal_power, error_var
 
 
 @lru_cache(maxsize=128)
@@ -284,8 +299,9 @@ def _default_plan(m: int) -> tuple:
 
 
 @njit(cache=True, fastmath=True, nogil=True, error_model="numpy", boundscheck=False)
-def _estimate_kernel(rx, ref, centring, centring32, basis_t, basis_t32, ratios, half_width, time_models, fit_projectors,
-                     symbol_times, dmrs_times, dmrs_spacing, fit_tolerance, noise_floor_rel, tiny, track_rotation, rows):
+def _estimate_kernel(rx, ref, centring, centring32, basis_t, basis_t32, ratios, half_width, w_vecs, w_vals, w_proj,
+                     symbol_times, dmrs_times, dmrs_spacing, noise_floor_rel, tiny, track_rotation, rotation_hint_hz,
+                     undo_margin, rows):
     """estimate_channel's arithmetic in one pass (numba: the allocation-sized arrays are small and the
     numpy version spent most of its time between calls), h computed on the symbols `rows`.
 
@@ -323,34 +339,77 @@ def _estimate_kernel(rx, ref, centring, centring32, basis_t, basis_t32, ratios, 
         weight_energy += w * w
         for r in range(8):
             c[r, j] *= w
+    # Sums over the coefficients of c_s c_t^* for every pair of DMRS symbols (complex, 4 x 4).
+    cross = np.empty((n_dmrs, n_dmrs), dtype=np.complex128)
+    for s in range(n_dmrs):
+        for t in range(s, n_dmrs):
+            acc_re = 0.0
+            acc_im = 0.0
+            for j in range(k):
+                acc_re += c[s, j] * c[t, j] + c[4 + s, j] * c[4 + t, j]
+                acc_im += c[4 + s, j] * c[t, j] - c[s, j] * c[4 + t, j]
+            cross[s, t] = complex(acc_re, acc_im)
+            cross[t, s] = complex(acc_re, -acc_im)
     cfo_hz = 0.0
     if track_rotation:
-        corr = 0j
-        for s in range(1, n_dmrs):
-            for j in range(k):
-                corr += complex(c[s, j], c[4 + s, j]) * complex(c[s - 1, j], -c[3 + s, j])
+        corr = cross[1, 0] + cross[2, 1] + cross[3, 2]
         if corr != 0:
             cfo_hz = np.angle(corr) / (2.0 * np.pi * dmrs_spacing)
-    # Time model: the lowest polynomial degree whose fit residual estimation noise explains.
-    d = np.empty((n_dmrs, k), dtype=np.complex128)
-    for s in range(n_dmrs):
-        phase = np.exp(-2j * np.pi * cfo_hz * dmrs_times[s])
-        for j in range(k):
-            d[s, j] = complex(c[s, j], c[4 + s, j]) * phase
-    model = fit_projectors.shape[0]
+    # Time model: the Wiener interpolator of the design Doppler, and the choice of removing the common
+    # rotation first or not, under which the DMRS coefficients d are most likely. Each of the K
+    # coefficient sequences is taken as a zero-mean Gaussian with covariance S R_f + N I (S, N: signal
+    # and noise energy per symbol); the log-likelihood summed over them is, up to a factor and a
+    # constant, -sum_i (u_i^T C u_i / (S lam_i + N) + log(S lam_i + N)), C = Re sum_j d_j d_j^H (exact
+    # for equal-power coefficients, any K; unequal ones weight the strong ones most). Removing the
+    # rotation is right for a frequency offset or a Doppler shift (it leaves a constant), wrong for a
+    # Doppler spread: it moves the realisation's spectrum by the rotation, past the +-2.33 kHz the DMRS
+    # sample without aliasing (measured: 280 km/h flat Rayleigh, estimate error -4 dB with it, -12 dB
+    # without). The likelihood tells the two apart.
     noise_per_symbol = noise_var * weight_energy
-    for degree in range(fit_projectors.shape[0]):
-        energy = 0.0
+    signal_per_symbol = max((cross[0, 0].real + cross[1, 1].real + cross[2, 2].real + cross[3, 3].real) / n_dmrs
+                            - noise_per_symbol, tiny)
+    cov = np.empty((n_dmrs, n_dmrs))
+    design = 0
+    rotation = 0.0
+    best = -1e300  # not -inf: fastmath assumes finite values
+    for candidate in range(3):
+        rot = (0.0, rotation_hint_hz, cfo_hz)[candidate]
+        if candidate > 0 and (rot == 0.0 or (candidate == 2 and rot == rotation_hint_hz)):
+            continue
         for s in range(n_dmrs):
-            for j in range(k):
-                fit = 0j
-                for t in range(n_dmrs):
-                    fit += fit_projectors[degree, s, t] * d[t, j]
-                r = d[s, j] - fit
-                energy += r.real * r.real + r.imag * r.imag
-        if energy <= fit_tolerance * noise_per_symbol * (n_dmrs - degree - 1):
-            model = degree
-            break
+            for t in range(n_dmrs):
+                # Re(d_s d_t^*) with d_s = c_s exp(-j 2 pi rot t_s): the rotation removed.
+                cov[s, t] = (cross[s, t] * np.exp(-2j * np.pi * rot * (dmrs_times[s] - dmrs_times[t]))).real
+        for f in range(w_vals.shape[0]):
+            loglik = 0.0
+            for i in range(n_dmrs):
+                e = 0.0
+                for s in range(n_dmrs):
+                    for t in range(n_dmrs):
+                        e += w_vecs[f, s, i] * cov[s, t] * w_vecs[f, t, i]
+                v = signal_per_symbol * w_vals[f, i] + noise_per_symbol + tiny
+                loglik -= e / v + np.log(v)
+            if candidate == 1:
+                loglik += undo_margin
+            if loglik > best:
+                best = loglik
+                design = f
+                rotation = rot
+    nu = noise_per_symbol / signal_per_symbol
+    u, lam, proj = w_vecs[design], w_vals[design], w_proj[design]
+    # Per requested symbol: time weights (rows.size, 4) and the estimate's error variance per RE, the
+    # Wiener error of the design (noise and interpolation) times the smoothed channel's power per RE.
+    weights = np.zeros((rows.size, n_dmrs))
+    error_var = np.empty(rows.size)
+    for n in range(rows.size):
+        l = rows[n]
+        explained = 0.0
+        for i in range(n_dmrs):
+            g = proj[l, i] / (lam[i] + nu)
+            explained += g * proj[l, i]
+            for t in range(n_dmrs):
+                weights[n, t] += g * u[t, i]
+        error_var[n] = max(1.0 - explained, 0.0) * signal_per_symbol / m
     # Smoothed DMRS estimates back on the subcarriers, centring undone. From here on float32 is enough:
     # the estimates are complex64, and every noise and model decision is taken already.
     hd = _reconstruct8(c, basis_t32)
@@ -371,7 +430,7 @@ def _estimate_kernel(rx, ref, centring, centring32, basis_t, basis_t32, ratios, 
         out_re[:] = 0.0
         out_im[:] = 0.0
         for t in range(n_dmrs):
-            w = time_models[model, l, t] * np.exp(2j * np.pi * cfo_hz * (symbol_times[l] - dmrs_times[t]))
+            w = weights[n, t] * np.exp(2j * np.pi * rotation * (symbol_times[l] - dmrs_times[t]))
             w_re, w_im = np.float32(w.real), np.float32(w.imag)
             hr, hi = hd[t], hd[4 + t]
             for i in range(m):
@@ -380,7 +439,7 @@ def _estimate_kernel(rx, ref, centring, centring32, basis_t, basis_t32, ratios, 
         out = h[n]
         for i in range(m):
             out[i] = complex(out_re[i], out_im[i])
-    return h, h_dmrs, noise_var, signal_power, cfo_hz
+    return h, h_dmrs, noise_var, signal_power, cfo_hz, error_var
 
 
 @njit(cache=True, fastmath=True, nogil=True, error_model="numpy", boundscheck=False, inline="always")
@@ -510,10 +569,12 @@ def equalize_sc_fdma(y, h, noise_var, validate: bool = True) -> tuple[np.ndarray
     return unitary_fft(z, False, in_place=True), 1.0 / g - 1.0
 
 
-def equalize_data(grid: np.ndarray, first: int, h_data: np.ndarray, noise_var: float) -> tuple[np.ndarray, np.ndarray]:
+def equalize_data(grid: np.ndarray, first: int, h_data: np.ndarray, noise_var) -> tuple[np.ndarray, np.ndarray]:
     """equalize_sc_fdma of the 9 data symbols of the allocation at subcarriers first .. first + M of a
-    demodulated grid, with h_data from estimate_data_channel; no copies, no validation."""
-    z, g = _mmse_kernel(grid, _DATA_ROWS, first, h_data, np.full(h_data.shape[0], noise_var), _TINY)
+    demodulated grid, with h_data and the per-symbol noise_var (or a scalar) from estimate_data_channel;
+    no copies, no validation."""
+    nv = np.full(h_data.shape[0], noise_var) if np.ndim(noise_var) == 0 else np.asarray(noise_var, dtype=np.float64)
+    z, g = _mmse_kernel(grid, _DATA_ROWS, first, h_data, nv, _TINY)
     return unitary_fft(z, False, in_place=True), 1.0 / g - 1.0
 
 

@@ -16,12 +16,13 @@ from functools import cache
 import numpy as np
 
 from radio import modulation
-from radio.channel.fading import PROFILES, FadingChannel, doppler_hz
+from radio.channel.fading import DOPPLER_SPECTRA, PROFILES, FadingChannel, doppler_hz
 from radio.channel.noise import awgn
 from radio.numerology import NUMEROLOGY_20MHZ, SUBCARRIERS_PER_RB
 from radio.sidelink.pool import PAPER_POOL, SubchannelConfig
 
 EXPERIMENTS = ("uncoded", "tbcc", "turbo", "pscch", "pssch")
+RECEIVERS = ("estimated", "genie")
 CHANNELS = ("awgn", "rayleigh", "rician", *sorted(p.lower() for p in PROFILES if p != "flat"))
 CARRIER_HZ = 5.9e9
 # Consecutive frames of one batch are this far apart, like a periodic status message (fading decorrelates).
@@ -48,6 +49,8 @@ class LinkConfig:
     k_factor_db: float = 10.0  # rician only
     cfo_hz: float = 0.0  # IQ chains: carrier frequency offset of the transmitter
     delay_samples: int = 0  # IQ chains: propagation delay (integer samples)
+    doppler_spectrum: str = "clarke"  # fading: "clarke" (one end moving) or "v2v" (both ends, radio.channel.fading)
+    receiver: str = "estimated"  # IQ chains: "estimated" (DMRS) or "genie" (the fading generator's true channel)
     frames_per_batch: int = 20
 
     def __post_init__(self) -> None:
@@ -65,6 +68,12 @@ class LinkConfig:
             raise ValueError("speed_mps must be >= 0, frames_per_batch and iterations >= 1")
         if self.delay_samples < 0:
             raise ValueError(f"delay_samples must be >= 0, got {self.delay_samples}")
+        if self.doppler_spectrum not in DOPPLER_SPECTRA:
+            raise ValueError(f"doppler_spectrum must be one of {DOPPLER_SPECTRA}, got {self.doppler_spectrum!r}")
+        if self.receiver not in RECEIVERS:
+            raise ValueError(f"receiver must be one of {RECEIVERS}, got {self.receiver!r}")
+        if self.receiver == "genie" and (self.experiment not in ("pscch", "pssch") or self.cfo_hz or self.delay_samples):
+            raise ValueError("receiver 'genie' applies to the pscch/pssch chains with cfo_hz = 0 and delay_samples = 0")
 
     @property
     def snr_axis(self) -> str:
@@ -205,7 +214,71 @@ def _iq_channel(config: LinkConfig, rng: np.random.Generator):
     profile = "flat" if config.channel in ("rayleigh", "rician") else config.channel
     k_factor = config.k_factor_db if config.channel == "rician" else None
     return FadingChannel(profile, doppler_hz(config.speed_mps, CARRIER_HZ), NUMEROLOGY_20MHZ.sample_rate_hz,
-                         rng, k_factor_db=k_factor)
+                         rng, k_factor_db=k_factor, doppler_spectrum=config.doppler_spectrum)
+
+
+# Points per FFT window at which the genie averages the channel (midpoint rule: the window's mean
+# channel is what multiplies each subcarrier; the rest of its variation is inter-carrier interference).
+_GENIE_POINTS = 8
+
+
+@cache
+def _genie_layout(numerology) -> tuple[np.ndarray, np.ndarray]:
+    """Sample offsets (14, _GENIE_POINTS) in the subframe where the genie evaluates the channel of each
+    SC-FDMA symbol's FFT window, and the baseband frequency of every grid subcarrier in cycles per sample."""
+    from radio.ofdm import ScFdmaDemodulator
+
+    advance = ScFdmaDemodulator(numerology).window_advance
+    n = numerology.n_fft
+    starts = np.array([numerology.symbol_start(l) + numerology.cp_length(l) - advance for l in range(14)])
+    offsets = starts[:, None] + ((np.arange(_GENIE_POINTS) + 0.5) * n / _GENIE_POINTS).astype(np.int64)[None, :]
+    k = np.arange(numerology.n_subcarriers)
+    return offsets, (k - numerology.n_subcarriers / 2 + 0.5) / n
+
+
+def genie_channel(channel: FadingChannel | None, numerology, start_sample: int) -> np.ndarray:
+    """The true channel (14, 12 N_RB) of every SC-FDMA symbol and subcarrier of the subframe that starts
+    at absolute sample start_sample: each tap's gain averaged over the symbol's FFT window (the
+    demodulator's window, N_CP/4 into the CP, whose phase it compensates), then
+    H[l, k] = sum_d h_d exp(-j 2 pi f_k d) with f_k the subcarrier's frequency (half-subcarrier shift
+    included). All ones for AWGN."""
+    if channel is None:
+        return np.ones((14, numerology.n_subcarriers), np.complex64)
+    offsets, f = _genie_layout(numerology)
+    h = channel.impulse_response(start_sample + offsets.reshape(-1))  # (14 * points, delays)
+    h = h.reshape(14, _GENIE_POINTS, -1).mean(axis=1)[:, channel.delays_samples]
+    steering = np.exp(-2j * np.pi * np.outer(channel.delays_samples, f))
+    return (h @ steering).astype(np.complex64)
+
+
+def _genie_receive(transmitter, receiver, tx, n_ssf, grid, h_true, noise_var, residual):
+    """Decode tx from a demodulated grid with the true channel h_true (14, K) in place of the DMRS
+    estimate, through the receiver's own equaliser, demapper and decoders. The noise variance of each
+    symbol is noise_var plus the mean power of `residual` (the noise-free grid minus h_true times the
+    sent grid: inter-carrier and inter-symbol interference) over the allocation's REs of that symbol.
+    Returns (sci_ok, transport block or None)."""
+    from radio.estimation import equalize_data
+    from radio.numerology import DATA_SYMBOLS
+    from radio.sidelink import pscch, pssch
+    from radio.sidelink.transmitter import PSCCH_AMPLITUDE, _pack, pssch_format
+
+    pool = transmitter.pool
+    rows = list(DATA_SYMBOLS)
+
+    def equalise(first, m, gain):
+        cols = slice(first, first + m)
+        nv = noise_var + np.mean(np.abs(residual[rows, cols]) ** 2, axis=1) / gain ** 2
+        return equalize_data(grid, first, np.ascontiguousarray(gain * h_true[rows, cols]), gain ** 2 * nv)
+
+    first = pool.pscch_first_prb(tx.subchannel) * SUBCARRIERS_PER_RB
+    bits, n_id_x = pscch.decode(*equalise(first, pscch.PSCCH_SUBCARRIERS, PSCCH_AMPLITUDE))
+    if bits is None or not np.array_equal(bits, _pack(tx.sci, pool.riv_bits)):
+        return False, None
+    n_subchannels, fmt = pssch_format(pool, tx.sci)
+    first = pool.pssch_first_prb(tx.subchannel, n_subchannels) * SUBCARRIERS_PER_RB
+    symbols, nv = equalise(first, fmt.n_subcarriers, 1.0)
+    return True, pssch.decode(symbols, nv, fmt, n_id_x, n_ssf, tx.sci.retransmission, receiver.turbo_iterations,
+                              receiver.turbo_algorithm)
 
 
 def _chain_batch(config: LinkConfig, snr_db: float, rng: np.random.Generator) -> PointResult:
@@ -225,19 +298,28 @@ def _chain_batch(config: LinkConfig, snr_db: float, rng: np.random.Generator) ->
                                pscch_cyclic_shift=int(rng.choice((0, 3, 6, 9))))
         n_ssf = i % 10
         x = transmitter.transmit([tx], n_ssf)
+        start = i * FRAME_SPACING_MS * n
         if channel is not None:
-            x = channel.apply(x, start_sample=i * FRAME_SPACING_MS * n)
+            x = channel.apply(x, start_sample=start)
         if config.cfo_hz:
             x = (x * np.exp(2j * np.pi * config.cfo_hz * time)).astype(np.complex64)
         if config.delay_samples:
             x = np.concatenate([np.zeros(config.delay_samples, np.complex64), x[: n - config.delay_samples]])
-        reception = receiver.receive(awgn(x, noise_var, rng), n_ssf)
-        match = [d for d in reception.decoded if d.subchannel == 0]
-        sci_ok = bool(match) and match[0].sci == tx.sci
+        y = awgn(x, noise_var, rng)
+        if config.receiver == "genie":
+            demodulate = receiver._demodulator._demodulate
+            h_true = genie_channel(channel, transmitter.numerology, start)
+            k = transmitter.numerology.n_subcarriers
+            residual = demodulate(x)[:, :k] - h_true * transmitter.grid([tx], n_ssf)
+            sci_ok, tb = _genie_receive(transmitter, receiver, tx, n_ssf, demodulate(y), h_true, noise_var, residual)
+        else:
+            match = [d for d in receiver.receive(y, n_ssf).decoded if d.subchannel == 0]
+            sci_ok = bool(match) and match[0].sci == tx.sci
+            tb = match[0].transport_block if sci_ok else None
         if config.experiment == "pscch":
             ok, bits, errors = sci_ok, 32, 0 if sci_ok else 32
         else:
-            ok = sci_ok and match[0].transport_block is not None and np.array_equal(match[0].transport_block, tx.transport_block)
+            ok = sci_ok and tb is not None and np.array_equal(tb, tx.transport_block)
             bits, errors = fmt.tbs, 0 if ok else fmt.tbs
         result.add(PointResult(snr_db, 1, int(not ok), bits, errors, {"sci_errors": int(not sci_ok)}))
     return result
@@ -325,4 +407,4 @@ def config_summary(config: LinkConfig) -> dict:
 
 
 __all__ = ["LinkConfig", "PointResult", "StopRule", "sweep", "run_batch", "spectral_efficiency", "shannon_snr_db",
-           "config_summary", "EXPERIMENTS", "CHANNELS"]
+           "config_summary", "genie_channel", "EXPERIMENTS", "CHANNELS", "RECEIVERS"]

@@ -34,8 +34,15 @@ Simplifications (stated, not hidden):
   interpolation error of a sinusoid at f_d, (2 pi f_d U / fs)^2 / 8, stays below 1e-3 of the tap
   amplitude (-60 dB), capped at 4096 samples: 874 samples (28 us) at 500 Hz and 218 samples (7.1 us) at
   2 kHz for 30.72 Msps, i.e. many updates per SC-FDMA symbol.
-- Doppler spectrum is Clarke's (one end moving among isotropic scatterers) with f_d from the relative
-  speed; the double-mobility V2V spectrum is not modelled.
+- Doppler spectrum: Clarke's (one end moving among isotropic scatterers) by default, with f_d from the
+  relative speed. `doppler_spectrum="v2v"` gives the mobile-to-mobile (both ends moving) spectrum of
+  Akki & Haber (IEEE Trans. Veh. Technol. 35(1), 1986), autocorrelation J0(2 pi f1 tau) J0(2 pi f2 tau)
+  with f1 + f2 = f_d (the maximum Doppler of the relative speed) and f2 / f1 = `v2v_speed_ratio`
+  (1: equal speeds, e.g. two cars meeting head on): sinusoid n gets the frequency
+  f1 cos(alpha_ln) + f2 cos(beta_ln), alpha_ln stratified as above and beta_ln independent and uniform
+  on [-pi, pi) (the sum-of-sinusoids form of Patel, Stueber & Pratt, IEEE Trans. Commun. 53(6), 2005,
+  with random angles), so that over the ensemble E[g(t + tau) g(t)*] = P_l J0(2 pi f1 tau) J0(2 pi f2 tau)
+  exactly for any M. The Rician LOS term keeps its single Doppler f_d cos(theta0).
 
 Time is the absolute sample index (subframe k starts at k * 30720 at 30.72 Msps), so the fading process
 is a pure function of time and the seed: consecutive calls see one continuous process.
@@ -52,9 +59,12 @@ from radio.channel._checks import real
 from radio.channel.noise import _as_rng
 from radio.channel.profiles import PROFILES, TapProfile, get_profile
 
-__all__ = ["SPEED_OF_LIGHT_MPS", "PROFILES", "TapProfile", "FadingChannel", "doppler_hz", "default_update_interval"]
+__all__ = ["SPEED_OF_LIGHT_MPS", "PROFILES", "DOPPLER_SPECTRA", "TapProfile", "FadingChannel", "doppler_hz",
+           "default_update_interval"]
 
 SPEED_OF_LIGHT_MPS = 299_792_458.0
+# Clarke/Jakes (one end moving) and Akki & Haber's mobile-to-mobile spectrum (both ends moving).
+DOPPLER_SPECTRA = ("clarke", "v2v")
 
 # Grid points per block of the phasor factorisation exp(j w m) = exp(j w B b) * exp(j w r), m = b B + r:
 # one complex exponential per sinusoid per B grid points, and the value at m depends only on m.
@@ -181,6 +191,9 @@ class FadingChannel:
     k_factor_db : None for Rayleigh; else the Rician K factor (dB) of the first tap.
     los_aoa_rad : angle theta0 of the LOS path to the direction of motion; LOS Doppler f_d cos(theta0).
     n_sinusoids : sinusoids per tap, M (see the module docstring for the accuracy this buys).
+    doppler_spectrum : "clarke" (default) or "v2v" (both ends moving, Akki & Haber 1986; f1 + f2 = f_d).
+    v2v_speed_ratio : f2 / f1 of the v2v spectrum, in [0, 1] (the slower end's speed over the faster's;
+        0 is Clarke's spectrum again).
     update_interval_samples : fading grid interval U; None picks `default_update_interval`.
 
     `apply(x, start_sample)` convolves x (samples start_sample, start_sample+1, ...) with the channel.
@@ -200,6 +213,8 @@ class FadingChannel:
         los_aoa_rad: float = 0.0,
         n_sinusoids: int = 32,
         update_interval_samples: int | None = None,
+        doppler_spectrum: str = "clarke",
+        v2v_speed_ratio: float = 1.0,
     ) -> None:
         self.profile = get_profile(profile)
         fd = real(doppler_hz, "doppler_hz", at_least=0)
@@ -210,6 +225,11 @@ class FadingChannel:
             raise ValueError(f"k_factor_db must be finite or None, got {k_factor_db!r}")
         if not math.isfinite(float(los_aoa_rad)):
             raise ValueError(f"los_aoa_rad must be finite, got {los_aoa_rad!r}")
+        if doppler_spectrum not in DOPPLER_SPECTRA:
+            raise ValueError(f"doppler_spectrum must be one of {DOPPLER_SPECTRA}, got {doppler_spectrum!r}")
+        ratio = real(v2v_speed_ratio, "v2v_speed_ratio", at_least=0)
+        if ratio > 1:
+            raise ValueError(f"v2v_speed_ratio must be in [0, 1] (slower over faster end), got {v2v_speed_ratio!r}")
         if update_interval_samples is None:
             step = default_update_interval(fd, fs)
         else:
@@ -228,6 +248,8 @@ class FadingChannel:
         self.los_aoa_rad = float(los_aoa_rad)
         self.n_sinusoids = int(n_sinusoids)
         self.update_interval_samples = step
+        self.doppler_spectrum = doppler_spectrum
+        self.v2v_speed_ratio = ratio
 
         n_taps = self.profile.n_taps
         m = self.n_sinusoids
@@ -244,7 +266,13 @@ class FadingChannel:
         n_sin = m + (1 if self.k_factor_db is not None else 0)
         freq = np.zeros((n_taps, n_sin))
         coef = np.zeros((n_taps, n_sin), np.complex128)
-        freq[:, :m] = fd * np.cos(alpha)
+        if doppler_spectrum == "v2v":
+            # Drawn after the LOS phase so that Clarke realisations keep their seeds.
+            beta = gen.uniform(-np.pi, np.pi, (n_taps, m))
+            f1 = fd / (1.0 + ratio)
+            freq[:, :m] = f1 * np.cos(alpha) + ratio * f1 * np.cos(beta)
+        else:
+            freq[:, :m] = fd * np.cos(alpha)
         coef[:, :m] = diffuse_amp[:, None] * np.exp(1j * phi)
         if self.k_factor_db is not None:
             k = 10.0 ** (self.k_factor_db / 10.0)
@@ -272,7 +300,8 @@ class FadingChannel:
     def __repr__(self) -> str:
         k = "Rayleigh" if self.k_factor_db is None else f"K={self.k_factor_db:g} dB"
         return (
-            f"FadingChannel({self.profile.name}, f_d={self.doppler_hz:g} Hz, fs={self.sample_rate_hz:g} Hz, {k}, "
+            f"FadingChannel({self.profile.name}, f_d={self.doppler_hz:g} Hz ({self.doppler_spectrum}), "
+            f"fs={self.sample_rate_hz:g} Hz, {k}, "
             f"M={self.n_sinusoids}, U={self.update_interval_samples})"
         )
 

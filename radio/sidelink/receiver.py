@@ -146,18 +146,20 @@ class SidelinkReceiver:
         """Decode one subframe of samples (validated as the demodulator does); n_ssf = pool index mod 10."""
         x = check_subframe_samples(samples, self.numerology)  # raises ValueError on a malformed subframe
         grid = self._demodulator._demodulate(x)  # (14, N_FFT): columns 0 .. 12 N_RB - 1 are the resource grid
+        corrected_hz = 0.0
         if self.correct_frequency_offset:
             cfo_hz, std_hz = cfo_and_std_checked(x, self.numerology)
             if abs(cfo_hz) > CFO_CORRECTION_MIN_HZ and std_hz < abs(cfo_hz) / 3:
                 grid = self._demodulator._demodulate(correct_cfo(x, cfo_hz, self.numerology.sample_rate_hz))
+                corrected_hz = cfo_hz
         s_rssi = self._s_rssi(grid)
         decoded = []
         for m in range(self.pool.n_subchannels):
-            found = self._decode_pscch(grid, m)
+            found = self._decode_pscch(grid, m, -corrected_hz)
             if found is None:
                 continue
             sci, n_id_x, n_cs = found
-            result = self._decode_pssch(grid, m, sci, n_id_x, n_ssf)
+            result = self._decode_pssch(grid, m, sci, n_id_x, n_ssf, -corrected_hz)
             if result is not None:
                 n_subchannels, tb, rsrp = result
                 decoded.append(DecodedTransmission(m, n_subchannels, sci, tb, rsrp, n_cs))
@@ -170,17 +172,17 @@ class SidelinkReceiver:
                             pool.subchannel_size_rb * SUBCARRIERS_PER_RB)
         return power / (len(S_RSSI_SYMBOLS) * self.numerology.n_fft)
 
-    def _decode_pscch(self, grid: np.ndarray, m: int) -> tuple[Sci1, int, int] | None:
+    def _decode_pscch(self, grid: np.ndarray, m: int, rotation_hint_hz: float = 0.0) -> tuple[Sci1, int, int] | None:
         first = self._pscch_first[m]
         metrics = _pscch_metrics(grid, first, self._pscch_refs_conj)
         best = int(np.argmax(metrics))
         if metrics[best] < PSCCH_DETECTION_METRIC:
             return None
         n_cs = pscch.PSCCH_CYCLIC_SHIFTS[best]
-        h, noise_var, rsrp = estimate_data_channel(grid, first, self._pscch_refs[best])
+        h, noise_var, rsrp, error_var = estimate_data_channel(grid, first, self._pscch_refs[best], rotation_hint_hz)
         if not _snr_db(rsrp, noise_var) > DETECTION_SNR_DB:
             return None
-        symbols, noise_var = equalize_data(grid, first, h, noise_var)
+        symbols, noise_var = equalize_data(grid, first, h, noise_var + error_var)
         bits, n_id_x = pscch.decode(symbols, noise_var)
         if bits is None:
             return None
@@ -188,15 +190,16 @@ class SidelinkReceiver:
         # A CRC-valid SCI with reserved field values is dropped, as 36.213 §14.2.2 allows.
         return None if sci is None else (sci, n_id_x, n_cs)
 
-    def _decode_pssch(self, grid, m, sci, n_id_x, n_ssf):
+    def _decode_pssch(self, grid, m, sci, n_id_x, n_ssf, rotation_hint_hz: float = 0.0):
         allocation = self._allocation(m, sci.riv, sci.mcs, sci.transmission_format)
         if allocation is None:
             return None  # the SCI announces an allocation or MCS this pool cannot carry
         n_subchannels, fmt, first = allocation
-        h, noise_var, rsrp = estimate_data_channel(grid, first, _pssch_dmrs(n_id_x, n_ssf, fmt.n_prb))
+        h, noise_var, rsrp, error_var = estimate_data_channel(grid, first, _pssch_dmrs(n_id_x, n_ssf, fmt.n_prb),
+                                                              rotation_hint_hz)
         if not _snr_db(rsrp, noise_var) > DETECTION_SNR_DB:
             return n_subchannels, None, 0.0
-        symbols, noise_var = equalize_data(grid, first, h, noise_var)
+        symbols, noise_var = equalize_data(grid, first, h, noise_var + error_var)
         tb = pssch.decode(symbols, noise_var, fmt, n_id_x, n_ssf, sci.retransmission, self.turbo_iterations, self.turbo_algorithm)
         return n_subchannels, tb, rsrp / self.numerology.n_fft  # RSRP: noise removed, per resource element
 

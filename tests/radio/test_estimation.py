@@ -95,10 +95,13 @@ def test_time_interpolation_follows_a_doppler_shifted_channel(doppler_hz):
     assert est.cfo_hz == pytest.approx(doppler_hz, abs=15.0)
     # The estimate on the data symbols is as good as on the DMRS symbols (well below the RE noise).
     assert np.mean(np.abs(est.h[DATA] - h_t[DATA]) ** 2) < 0.3 * n0
-    # Plain linear interpolation of the rotating channel would not be.
+    # Without the rotation, the Wiener interpolator (at the design Doppler the likelihood picks) follows
+    # a 1.5 kHz rotation too, less well (plain linear interpolation left more than 10 n0 there); near
+    # the DMRS sampling limit (2 kHz: 154 degrees between DMRS symbols) it needs the rotation removed.
     if abs(doppler_hz) >= 1000:
         flat = estimate_channel(h_t[DMRS] * ref + cn(rng, (4, 96), n0), ref, track_rotation=False)
-        assert np.mean(np.abs(flat.h[DATA] - h_t[DATA]) ** 2) > 10 * n0
+        error = np.mean(np.abs(flat.h[DATA] - h_t[DATA]) ** 2)
+        assert error < 3 * n0 if abs(doppler_hz) < 1800 else error > 10 * n0
 
 
 def test_wrong_pscch_cyclic_shift_shows_no_signal():
@@ -301,12 +304,14 @@ def test_receiver_entry_points_equal_estimate_channel_and_equalize_sc_fdma(n_prb
     h_true = multipath_response(m, [0, 20, 60], [1.0, 0.5j, 0.2])
     grid[DMRS, first:first + m] += (h_true * ref).astype(np.complex64)
     grid[DATA, first:first + m] += (h_true * transform_precode(qpsk(rng, (9, m)))).astype(np.complex64)
-    est = estimate_channel(grid[DMRS, first:first + m], ref)
-    h, noise_var, rsrp = estimate_data_channel(grid, first, ref)
+    # The receiver's entry point leaves the DMRS rotation out of its time model (see its docstring).
+    est = estimate_channel(grid[DMRS, first:first + m], ref, track_rotation=False)
+    h, noise_var, rsrp, error_var = estimate_data_channel(grid, first, ref)
     np.testing.assert_allclose(h, est.h[DATA], rtol=1e-5, atol=1e-6)
     assert noise_var == pytest.approx(est.noise_var, rel=1e-9) and rsrp == pytest.approx(est.rsrp, rel=1e-9)
-    x_ref, nv_ref = equalize_sc_fdma(grid[DATA, first:first + m], est.h[DATA], est.noise_var)
-    x_hat, nv = equalize_data(grid, first, h, noise_var)
+    np.testing.assert_allclose(error_var, est.error_var[DATA], rtol=1e-9)
+    x_ref, nv_ref = equalize_sc_fdma(grid[DATA, first:first + m], est.h[DATA], est.noise_var + est.error_var[DATA])
+    x_hat, nv = equalize_data(grid, first, h, noise_var + error_var)
     np.testing.assert_allclose(x_hat, x_ref, rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(nv, nv_ref, rtol=1e-6)
 
