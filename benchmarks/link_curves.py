@@ -1,0 +1,104 @@
+"""PSSCH BLER curves at vehicular speeds, DMRS receiver against the genie receiver (issue 10).
+
+190-byte payload at MCS 9 on 10 PRB (QPSK, subchannels of 12 RB) and at MCS 7 on 15 PRB (subchannels of
+17 RB; 14 PRB is no PSSCH size, which must be 2^a 3^b 5^c, 36.213 §14.1.1.4C, and 12 PRB carry only 1480
+bits at MCS 7), over EVA and flat Rayleigh at 0, 140, 280 and 500 km/h relative (Clarke's spectrum, 5.9 GHz),
+received by the real receiver (DMRS channel estimation) and by the genie (the fading generator's true
+channel per symbol and subcarrier through the same equaliser and decoders; radio/linklevel.py). For
+each curve: the SNR of 10 % BLER (log-linear between the two points around it) and, at 280 km/h, the
+BLER at 24 dB from more frames.
+
+    python benchmarks/link_curves.py [--workers 1] [--frames 150] [--floor-frames 1000] [--out out/link_curves]
+
+Writes curves.json (every point) and curves.md (the tables for the README); a whole run takes
+~20-40 min of one core. Seeded: the same command gives the same numbers.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+
+from radio.linklevel import LinkConfig, StopRule, sweep
+from radio.sidelink.pool import SubchannelConfig
+
+FORMATS = {"MCS 9, 10 PRB": (9, 12), "MCS 7, 15 PRB": (7, 17)}
+CHANNELS = ("eva", "rayleigh")
+SPEEDS_KMH = (0, 140, 280, 500)
+SNRS_DB = [float(s) for s in range(0, 31, 3)]
+TARGET_BLER = 0.1
+
+
+def config(fmt: str, channel: str, kmh: float, receiver: str) -> LinkConfig:
+    mcs, size = FORMATS[fmt]
+    # Two frames per batch: each batch draws its own channel, so a static (0 km/h) channel is still
+    # averaged over many realisations.
+    return LinkConfig(experiment="pssch", mcs=mcs, payload_bytes=190, channel=channel, speed_mps=kmh / 3.6,
+                      pool=SubchannelConfig(n_subchannels=2, subchannel_size_rb=size), receiver=receiver,
+                      frames_per_batch=2)
+
+
+def snr_at(points: list[dict], target: float = TARGET_BLER) -> float | None:
+    """SNR where the BLER crosses `target`, log-linear between the bracketing points (None if never)."""
+    for a, b in zip(points, points[1:]):
+        if a["bler"] >= target > b["bler"]:
+            la, lb = math.log10(max(a["bler"], 1e-4)), math.log10(max(b["bler"], 1e-4))
+            return a["snr_db"] + (math.log10(target) - la) / (lb - la) * (b["snr_db"] - a["snr_db"])
+    return points[0]["snr_db"] if points and points[0]["bler"] < target else None
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--frames", type=int, default=150, help="frames per point at most")
+    parser.add_argument("--floor-frames", type=int, default=1000, help="frames of the 24 dB point at 280 km/h")
+    parser.add_argument("--out", type=Path, default=Path("out/link_curves"))
+    parser.add_argument("--formats", nargs="+", default=list(FORMATS), choices=list(FORMATS))
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    results = []
+    for fmt in args.formats:
+        for channel in CHANNELS:
+            for kmh in SPEEDS_KMH:
+                row = {"format": fmt, "channel": channel, "kmh": kmh}
+                for receiver in ("estimated", "genie"):
+                    stop = StopRule(min_frame_errors=40, max_frames=args.frames, min_bler=0.02)
+                    points = [p.as_row() for p in sweep(config(fmt, channel, kmh, receiver), SNRS_DB, seed=10,
+                                                         stop=stop, workers=args.workers)]
+                    row[receiver] = {"points": points, "snr_10pct_db": snr_at(points)}
+                    if kmh == 280:
+                        (p24,) = sweep(config(fmt, channel, kmh, receiver), [24.0], seed=11,
+                                       stop=StopRule(10**9, args.floor_frames), workers=args.workers)
+                        row[receiver]["bler_24db"] = p24.as_row()
+                print(json.dumps({k: row[k] for k in ("format", "channel", "kmh")}),
+                      {r: row[r]["snr_10pct_db"] for r in ("estimated", "genie")}, flush=True)
+                results.append(row)
+                (args.out / "curves.json").write_text(json.dumps(results, indent=1, default=float))
+    (args.out / "curves.md").write_text(tables(results))
+    print(tables(results))
+
+
+def _fmt(v: float | None) -> str:
+    return "none" if v is None else f"{v:.1f}"
+
+
+def tables(results: list[dict]) -> str:
+    lines = ["| format | channel | km/h | SNR at 10 % BLER, receiver (dB) | genie (dB) | gap (dB) |",
+             "|---|---|---|---|---|---|"]
+    for r in results:
+        est, gen = r["estimated"]["snr_10pct_db"], r["genie"]["snr_10pct_db"]
+        gap = None if est is None or gen is None else est - gen
+        lines.append(f"| {r['format']} | {r['channel']} | {r['kmh']} | {_fmt(est)} | {_fmt(gen)} | {_fmt(gap)} |")
+    lines += ["", "| format | channel | BLER at 24 dB, 280 km/h, receiver | genie |", "|---|---|---|---|"]
+    for r in results:
+        if "bler_24db" in r["estimated"]:
+            e, g = r["estimated"]["bler_24db"], r["genie"]["bler_24db"]
+            lines.append(f"| {r['format']} | {r['channel']} | {e['bler']:.3f} ({e['frame_errors']}/{e['frames']}) | "
+                         f"{g['bler']:.3f} ({g['frame_errors']}/{g['frames']}) |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    main()

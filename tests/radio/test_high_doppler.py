@@ -1,0 +1,155 @@
+"""Issue 10: reception at high relative speed. The fading generator's time correlation against theory
+(Clarke's J0 and Akki & Haber's V2V J0 J0), the DMRS channel estimate against the generator's true
+channel, and the whole PSSCH/PSCCH chain against the genie receiver at 140-500 km/h."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.special import j0
+
+from radio.channel.fading import FadingChannel, doppler_hz
+from radio.dmrs import _pssch_dmrs
+from radio.estimation import estimate_channel
+from radio.linklevel import LinkConfig, StopRule, genie_channel, sweep
+from radio.numerology import DATA_SYMBOLS, DMRS_SYMBOLS, NUMEROLOGY_20MHZ
+from radio.sidelink.pool import SubchannelConfig
+
+DMRS = list(DMRS_SYMBOLS)
+DATA = list(DATA_SYMBOLS)
+KMH = 1 / 3.6
+
+
+def _ensemble_acf(doppler, lags_s, n_seeds=120, n_starts=40, **kw):
+    """E[g(t + tau) g(t)^*] of a flat channel over seeds and start times t (0.1 s apart), from the exact
+    sum of sinusoids."""
+    fs = 1e6
+    lags = np.rint(np.asarray(lags_s) * fs).astype(np.int64)
+    starts = np.arange(n_starts, dtype=np.int64) * 100_000
+    idx = (starts[:, None] + np.concatenate([[0], lags])[None, :]).reshape(-1)
+    acf = np.zeros(len(lags_s), np.complex128)
+    for seed in range(n_seeds):
+        g = FadingChannel("flat", doppler, fs, seed, **kw).tap_gains(idx, exact=True)[0].reshape(n_starts, -1)
+        acf += np.mean(g[:, 1:] * np.conj(g[:, :1]), axis=0)
+    return acf / n_seeds
+
+
+LAGS_S = np.linspace(0.0, 1e-3, 21)  # one subframe: past the first zeros at 280 km/h
+
+
+@pytest.mark.parametrize("ratio", [1.0, 0.5])
+def test_v2v_autocorrelation_is_akki_haber(ratio):
+    # Akki & Haber 1986: R(tau) = J0(2 pi f1 tau) J0(2 pi f2 tau), f1 + f2 = f_d, f2 = ratio f1.
+    fd = doppler_hz(280 * KMH)
+    acf = _ensemble_acf(fd, LAGS_S, doppler_spectrum="v2v", v2v_speed_ratio=ratio)
+    f1 = fd / (1 + ratio)
+    theory = j0(2 * np.pi * f1 * LAGS_S) * j0(2 * np.pi * ratio * f1 * LAGS_S)
+    np.testing.assert_allclose(acf.real, theory, atol=0.03)
+    np.testing.assert_allclose(acf.imag, 0.0, atol=0.03)
+    # It differs from Clarke's at the same maximum Doppler (the two-ends spectrum is narrower).
+    assert np.max(np.abs(theory - j0(2 * np.pi * fd * LAGS_S))) > 0.3
+
+
+def test_clarke_autocorrelation_at_highway_doppler():
+    fd = doppler_hz(280 * KMH)
+    acf = _ensemble_acf(fd, LAGS_S)
+    np.testing.assert_allclose(acf.real, j0(2 * np.pi * fd * LAGS_S), atol=0.03)
+
+
+def test_v2v_doppler_spectrum_support_and_validation():
+    fd = 1000.0
+    ch = FadingChannel("EVA", fd, 30.72e6, 3, doppler_spectrum="v2v", v2v_speed_ratio=0.5)
+    assert np.all(np.abs(ch._freq_hz) <= fd + 1e-9)
+    # Clarke realisations keep their seeds: the V2V angles are drawn after Clarke's.
+    a = FadingChannel("EVA", fd, 30.72e6, 3).tap_gains(np.arange(0, 30720, 999))
+    b = FadingChannel("EVA", fd, 30.72e6, 3, doppler_spectrum="clarke").tap_gains(np.arange(0, 30720, 999))
+    np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="doppler_spectrum"):
+        FadingChannel("EVA", fd, 30.72e6, 3, doppler_spectrum="jakes2")
+    with pytest.raises(ValueError, match="v2v_speed_ratio"):
+        FadingChannel("EVA", fd, 30.72e6, 3, doppler_spectrum="v2v", v2v_speed_ratio=1.5)
+
+
+def _estimate_error_db(profile, kmh, n_frames=40, seed=5):
+    """Mean squared error of the DMRS estimate on the data symbols relative to the channel power, without
+    noise (the DMRS taken from the generator's true channel, so only the time interpolation errs), and
+    the same for the estimate's own error_var."""
+    num = NUMEROLOGY_20MHZ
+    ch = FadingChannel(profile, doppler_hz(kmh * KMH), num.sample_rate_hz, seed)
+    ref = _pssch_dmrs(123, 0, 10)
+    err = pred = power = 0.0
+    for i in range(n_frames):
+        h = genie_channel(ch, num, i * 10 * 30720)[:, 300:420]
+        est = estimate_channel(h[DMRS] * ref, ref, track_rotation=False)
+        err += np.mean(np.abs(est.h[DATA] - h[DATA]) ** 2)
+        pred += np.mean(est.error_var[DATA])
+        power += np.mean(np.abs(h[DATA]) ** 2)
+    return 10 * np.log10(err / power), 10 * np.log10(pred / power)
+
+
+@pytest.mark.parametrize("profile,kmh,bound_db", [("flat", 140, -24.0), ("flat", 280, -10.0), ("EVA", 280, -12.0)])
+def test_time_interpolation_error_without_noise(profile, kmh, bound_db):
+    # Linear interpolation with end extrapolation (the old estimator) left -16 dB at 140 km/h and
+    # -3 / -4 dB at 280 km/h (flat / EVA); the Jakes Wiener interpolator at the likeliest Doppler
+    # -28 / -12 / -14 dB. The estimate's own error_var must say so within 4 dB.
+    err_db, pred_db = _estimate_error_db(profile, kmh)
+    assert err_db < bound_db
+    assert abs(err_db - pred_db) < 4.0
+
+
+def _bler(channel, kmh, snr_db, frames, mcs=9, size=12, receiver="estimated", experiment="pssch", seed=21):
+    config = LinkConfig(experiment=experiment, mcs=mcs, payload_bytes=190, channel=channel, speed_mps=kmh * KMH,
+                        pool=SubchannelConfig(n_subchannels=2, subchannel_size_rb=size), receiver=receiver,
+                        frames_per_batch=5)
+    (point,) = sweep(config, [snr_db], seed=seed, stop=StopRule(10**9, frames), workers=1)
+    return point.bler
+
+
+# PSSCH, 190 B at MCS 9 on 10 PRB (QPSK, rate 0.65), through IQ. The old estimator (linear
+# interpolation, rotation removed) measured BLER 0.82 at EVA 280 km/h and 24 dB, and 0.5-0.6 on flat
+# Rayleigh; the PSCCH 5.5 % at EVA 280 km/h and 16 dB (400 frames).
+
+
+def test_no_error_floor_at_280_kmh_over_eva():
+    # Measured 0.017 over 600 frames (benchmarks/link_curves.py); the genie 0.
+    assert _bler("eva", 280, 24.0, 300) < 0.04
+
+
+def test_flat_rayleigh_at_280_kmh_is_limited_by_the_subframe_ends():
+    # One fading process across the band, so nothing to average over frequency: the extrapolated
+    # symbols 0, 1 and 12 (estimate error -3 / -10 / -10 dB relative to the channel without noise,
+    # the 4-DMRS Wiener bound) leave a floor of ~0.06 (0.07 over 600 frames), the genie ~0.002.
+    bler = _bler("rayleigh", 280, 24.0, 300)
+    assert bler < 0.12
+    assert _bler("rayleigh", 280, 24.0, 300, receiver="genie") < 0.02
+
+
+@pytest.mark.parametrize("kmh,gap_db", [(140, 2.0), (280, 4.0)])
+def test_gap_to_the_genie_receiver_over_eva(kmh, gap_db):
+    # BLER(receiver, S + gap) <= BLER(genie, S) at S where the genie is near 10 % puts the receiver's
+    # curve within `gap` of the genie's there (both curves fall with SNR). Measured gaps at 10 % BLER:
+    # 0.2 dB at 140 km/h and 3.5 dB at 280 km/h (the extrapolated subframe ends).
+    snr = 10.5 if kmh == 140 else 9.5
+    genie = _bler("eva", kmh, snr, 200, receiver="genie")
+    assert 0.03 < genie < 0.3
+    assert _bler("eva", kmh, snr + gap_db, 200) <= genie
+
+
+def test_pscch_has_no_floor_at_280_kmh():
+    assert _bler("eva", 280, 16.0, 400, experiment="pscch") < 0.01
+
+
+def test_scenario_v2v_spectrum_reaches_the_emulators_fading():
+    from hil import scenario as scenario_mod
+    from hil.emulator import EmulatorCore
+
+    sc = scenario_mod.load(Path(__file__).parents[2] / "scenarios" / "highway_platoon.toml",
+                           ["channel.doppler_spectrum=\"v2v\""])
+    core = EmulatorCore(sc)
+    core._start_velocities = np.array([v.velocity_mps for v in sc.vehicles], float)
+    ch = core._fading_channel(0, 1)
+    assert ch.doppler_spectrum == "v2v"
+    speeds = sorted(float(np.linalg.norm(core._start_velocities[n])) for n in (0, 1))
+    assert ch.doppler_hz == pytest.approx(doppler_hz(sum(speeds)))
+    with pytest.raises(ValueError, match="doppler_spectrum"):
+        scenario_mod.load(Path(__file__).parents[2] / "scenarios" / "highway_platoon.toml",
+                          ["channel.doppler_spectrum=\"jakes\""])
