@@ -10,8 +10,9 @@ BLER at 24 dB from more frames.
 
     python benchmarks/link_curves.py [--workers 1] [--frames 150] [--floor-frames 1000] [--out out/link_curves]
 
-Writes curves.json (every point) and curves.md (the tables for the README); a whole run takes
-~20-40 min of one core. Seeded: the same command gives the same numbers.
+Writes curves.json (every point), curves.md (the tables for the README) and curves.png; a whole run
+takes ~20-40 min of one core. Seeded: the same command gives the same numbers. `--replot DIR` redraws
+the tables and figure from DIR/curves.json without simulating.
 """
 from __future__ import annotations
 
@@ -56,7 +57,13 @@ def main() -> None:
     parser.add_argument("--floor-frames", type=int, default=1000, help="frames of the 24 dB point at 280 km/h")
     parser.add_argument("--out", type=Path, default=Path("out/link_curves"))
     parser.add_argument("--formats", nargs="+", default=list(FORMATS), choices=list(FORMATS))
+    parser.add_argument("--replot", type=Path, default=None, help="redraw from DIR/curves.json only")
     args = parser.parse_args()
+    if args.replot is not None:
+        results = json.loads((args.replot / "curves.json").read_text())
+        (args.replot / "curves.md").write_text(tables(results))
+        plot(results, args.replot / "curves.png")
+        return
     args.out.mkdir(parents=True, exist_ok=True)
     results = []
     for fmt in args.formats:
@@ -77,7 +84,34 @@ def main() -> None:
                 results.append(row)
                 (args.out / "curves.json").write_text(json.dumps(results, indent=1, default=float))
     (args.out / "curves.md").write_text(tables(results))
+    plot(results, args.out / "curves.png")
     print(tables(results))
+
+
+def plot(results: list[dict], path: Path) -> None:
+    """BLER against SNR, one panel per format and channel: the receiver solid, the genie dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = sorted({(r["format"], r["channel"]) for r in results})
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.6), sharey=True, squeeze=False)
+    for ax, (fmt, channel) in zip(axes[0], panels):
+        for i, r in enumerate(x for x in results if (x["format"], x["channel"]) == (fmt, channel)):
+            for receiver, style in (("estimated", "-"), ("genie", "--")):
+                pts = [p for p in r[receiver]["points"] if p["bler"] > 0]
+                ax.semilogy([p["snr_db"] for p in pts], [p["bler"] for p in pts], style, color=f"C{i}", marker=".",
+                            label=f"{r['kmh']} km/h" if receiver == "estimated" else None)
+        ax.set_title(f"{fmt}, {channel}", fontsize=9)
+        ax.set_xlabel("SNR per RE (dB)")
+        ax.set_ylim(1e-3, 1.1)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0][0].set_ylabel("BLER (solid: receiver, dashed: genie)")
+    axes[0][0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def _fmt(v: float | None) -> str:

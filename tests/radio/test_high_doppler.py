@@ -114,6 +114,11 @@ def test_no_error_floor_at_280_kmh_over_eva():
     assert _bler("eva", 280, 24.0, 300) < 0.04
 
 
+def test_below_1e_2_at_280_kmh_for_mcs_7_on_15_prb_over_eva():
+    # MCS 7 on 15 PRB (rate 0.5; 14 PRB is no PSSCH size): 0 of 600 frames measured, so at most 2 of 300.
+    assert _bler("eva", 280, 24.0, 300, mcs=7, size=17) < 0.01
+
+
 def test_flat_rayleigh_at_280_kmh_is_limited_by_the_subframe_ends():
     # One fading process across the band, so nothing to average over frequency: the extrapolated
     # symbols 0, 1 and 12 (estimate error -3 / -10 / -10 dB relative to the channel without noise,
