@@ -158,3 +158,23 @@ def test_scenario_v2v_spectrum_reaches_the_emulators_fading():
     with pytest.raises(ValueError, match="doppler_spectrum"):
         scenario_mod.load(Path(__file__).parents[2] / "scenarios" / "highway_platoon.toml",
                           ["channel.doppler_spectrum=\"jakes\""])
+
+
+@pytest.mark.parametrize("spectrum", ["clarke", "v2v"])
+def test_doppler_spectrum_distribution(spectrum):
+    # The sinusoids' frequencies over seeds are the Doppler spectrum (equal powers): Clarke's is the
+    # arcsine law of f_d cos(alpha), CDF 1 - acos(f / f_d) / pi (Jakes' U-shaped PSD); the V2V one is
+    # that of f1 cos(alpha) + f2 cos(beta), whose PSD is the convolution of two Jakes spectra.
+    fd = 1530.0
+    freqs = np.concatenate([FadingChannel("flat", fd, 30.72e6, seed, doppler_spectrum=spectrum)._freq_hz[0]
+                            for seed in range(300)])
+    f = np.linspace(-0.95, 0.95, 39) * fd
+    empirical = np.array([np.mean(freqs <= x) for x in f])
+    if spectrum == "clarke":
+        theory = 1 - np.arccos(f / fd) / np.pi
+    else:
+        rng = np.random.default_rng(0)
+        a, b = rng.uniform(0, np.pi, (2, 400_000))
+        sample = fd / 2 * (np.cos(a) + np.cos(b))
+        theory = np.array([np.mean(sample <= x) for x in f])
+    np.testing.assert_allclose(empirical, theory, atol=0.02)
