@@ -8,7 +8,8 @@ Receiver flow this module is built for (one subframe of 15 N_FFT samples):
 3. grid = ScFdmaDemodulator(num).demodulate(samples, tau).
 4. Per allocation: rx = grid[DMRS_SYMBOLS, k0:k0+M]; optionally refine the timing per transmitter
    with estimate_delay_dmrs(rx * conj(ref), n_fft) (re-demodulate with tau + round(delay) if it is
-   more than a few samples); est = estimate_channel(rx, ref); then equalize_sc_fdma on the data REs.
+   more than a few samples); est = estimate_channel(rx, ref); then equalize_sc_fdma on the data REs
+   with noise_var = est.noise_var + est.error_var (the estimate's own error, large at high Doppler).
 The CP-based estimators (estimate_timing, estimate_cfo) see everything on air in the subframe,
 weighted by received power; the DMRS-based ones (estimate_delay_dmrs, estimate_cfo_dmrs, the rotation
 tracked inside estimate_channel) are specific to the transmitter of one allocation.
@@ -556,7 +557,8 @@ def equalize_sc_fdma(y, h, noise_var, validate: bool = True) -> tuple[np.ndarray
     Returns x_hat (n_sym, M) complex64 with E[x_hat | x] = x, and noise_var_eff (n_sym,) float64, the
     variance of x_hat - x for unit-energy symbols: with g = mean_k |h|^2 / (|h|^2 + N0) the MMSE output
     after the IDFT is g x + e with var(e) = g - g^2, so the unbiased SINR is g / (1 - g) and
-    noise_var_eff = 1/g - 1 (channel estimation error is not included).
+    noise_var_eff = 1/g - 1. Channel estimation error is included only as far as noise_var includes it:
+    pass ChannelEstimate.noise_var + error_var (per symbol).
     """
     if validate:
         y, h, nv = _check_equaliser_inputs(y, h, noise_var)

@@ -1,6 +1,10 @@
 """Link-level Monte Carlo: BER/BLER of uncoded modulation, the raw TBCC and turbo codes, and the whole
 PSCCH and PSSCH chains through IQ, over AWGN or fading.
 
+The IQ chains decode with the real receiver (DMRS channel estimation) or, with receiver="genie", with
+the fading generator's true channel per symbol and subcarrier through the same equaliser and decoders
+(genie_channel): the reference that separates channel estimation from the rest of the receiver.
+
 Reproducible: frame batch b of SNR point p draws from SeedSequence(seed, spawn_key=(p, b)), and batches
 are consumed in order, so the result is the same whatever the number of worker processes.
 """
