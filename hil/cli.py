@@ -214,10 +214,10 @@ def run_testbed(args) -> int:
 
 def status_table(status: dict) -> str:
     """The platoon application's figures per follower, one line each."""
-    lines = [f"{status['mode']}: follower  status pkt/s  all pkt/s  error mean / p95 / max  aligned  gap shortfall m"]
+    lines = [f"{status['mode']}: follower  status pkt/s  tx/s (msg/s)  error mean / p95 / max  aligned  gap shortfall m"]
     for f, s in status["followers"].items():
-        lines.append(f"{'':>{len(status['mode']) + 2}}{f:>8} {s['status_packets_per_s']:13.1f} {s['all_packets_per_s']:10.1f}"
-                     f"   {s['error_mean']:6.3f} / {s['error_p95']:5.3f} / {s['error_max']:5.3f} {s['aligned_fraction']:8.3f}"
+        lines.append(f"{'':>{len(status['mode']) + 2}}{f:>8} {s['status_packets_per_s']:13.1f} {s['all_packets_per_s']:5.1f} "
+                     f"({s['messages_per_s']:5.1f})   {s['error_mean']:6.3f} / {s['error_p95']:5.3f} / {s['error_max']:5.3f} {s['aligned_fraction']:8.3f}"
                      f" {s['max_gap_shortfall_m']:15.3f}")
     return "\n".join(lines)
 
@@ -230,7 +230,7 @@ def _compare_parser(sub) -> None:
 
 
 def run_compare(args) -> int:
-    header = (f"{'run':<24} {'mode':<10} {'follower':>8} {'status/s':>9} {'all pkt/s':>9} {'err mean':>9} "
+    header = (f"{'run':<24} {'mode':<10} {'follower':>8} {'status/s':>9} {'tx/s':>7} {'msg/s':>7} {'err mean':>9} "
               f"{'err p95':>8} {'err max':>8} {'gap short m':>11}  losses (half duplex, collision, channel)")
     print(header)
     for run in args.runs:
@@ -246,7 +246,7 @@ def run_compare(args) -> int:
         losses = metrics.get("losses", {})
         for f, s in status["followers"].items():
             print(f"{run.name:<24} {status['mode']:<10} {f:>8} {_num(s['status_packets_per_s'], 9, 1)} "
-                  f"{_num(s['all_packets_per_s'], 9, 1)} {_num(s['error_mean'], 9, 3)} {_num(s['error_p95'], 8, 3)} "
+                  f"{_num(s['all_packets_per_s'], 7, 1)} {_num(s['messages_per_s'], 7, 1)} {_num(s['error_mean'], 9, 3)} {_num(s['error_p95'], 8, 3)} "
                   f"{_num(s['error_max'], 8, 3)} {_num(s['max_gap_shortfall_m'], 11, 3)}  "
                   f"{losses.get('half_duplex', 0)}, {losses.get('collision', 0)}, {losses.get('channel', 0)}")
     return 0
