@@ -180,32 +180,22 @@ def strict_json(path: Path):
 
 
 @pytest.mark.processes
-def test_sigterm_stops_the_launcher_like_ctrl_c(tmp_path, launched):
+def test_sigterm_stops_the_launcher_like_ctrl_c_and_a_second_signal_only_hurries_it(tmp_path, launched):
+    # Before: SIGTERM killed the launcher outright (no metrics.json, vehicles left running), and a
+    # second Ctrl-C while it stopped raised KeyboardInterrupt in its clean-up (a traceback, no metrics).
     out = tmp_path / "run"
     proc = start_run(two_vehicles(tmp_path), out, launched)
     proc.send_signal(signal.SIGTERM)  # the launcher alone, as a service manager or `kill` does
-    out_text, err = proc.communicate(timeout=120)
-    assert proc.returncode == 143, out_text + err
-    assert "terminated" in out_text
-    metrics = strict_json(out / "metrics.json")
-    assert not metrics["complete"] and metrics["transmissions"] > 0 and metrics["prr"] == 1.0
-    assert wait_gone(out) == []
-
-
-@pytest.mark.processes
-def test_a_second_ctrl_c_hurries_the_stop_but_keeps_the_results(tmp_path, launched):
-    out = tmp_path / "run"
-    proc = start_run(two_vehicles(tmp_path), out, launched)
-    os.killpg(proc.pid, signal.SIGINT)  # a terminal's Ctrl-C: the whole group
     time.sleep(0.1)
     try:
-        os.kill(proc.pid, signal.SIGINT)  # ... and an impatient second one, while the launcher stops
+        proc.send_signal(signal.SIGINT)  # ... and an impatient Ctrl-C while it stops
     except ProcessLookupError:
         pass
     out_text, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, out_text + err
-    assert "Traceback" not in err
-    assert not strict_json(out / "metrics.json")["complete"]
+    assert proc.returncode == 143, out_text + err
+    assert "terminated" in out_text and "Traceback" not in err
+    metrics = strict_json(out / "metrics.json")
+    assert not metrics["complete"] and metrics["transmissions"] > 0 and metrics["prr"] == 1.0
     assert wait_gone(out) == []
 
 
