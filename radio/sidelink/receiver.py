@@ -35,6 +35,12 @@ DETECTION_SNR_DB = -15.0
 # A smaller CFO leaves inter-carrier interference below -43 dB ((pi f / 15 kHz)^2 / 3), and the channel
 # estimate's rotation tracking removes its common phase: not worth a second demodulation.
 CFO_CORRECTION_MIN_HZ = 100.0
+# Above this the CP-based correction is taken as an oscillator offset and never undone by the channel
+# estimator: a Doppler spread's "correction" is its realisation's mean Doppler, within +-f_d (1.53 kHz at
+# 280 km/h), while undoing a larger one leaves the DMRS a rotation near the +-2.33 kHz they can sample,
+# which the time interpolator fits as a spread (measured: 2.4 kHz CFO, EVA, 10 dB: BLER 0.88 undone,
+# 0.33 kept; 280 km/h EVA and flat Rayleigh unchanged).
+UNDO_CFO_MAX_HZ = 2000.0
 # PSCCH candidates whose best cyclic-shift metric stays below this are not decoded: noise gives ~1
 # (above 2.5 with probability ~3e-3 over the 4 shifts, which only costs a decoding attempt), a PSCCH
 # at -3 dB per RE ~4.7.
@@ -153,13 +159,14 @@ class SidelinkReceiver:
                 grid = self._demodulator._demodulate(correct_cfo(x, cfo_hz, self.numerology.sample_rate_hz))
                 corrected_hz = cfo_hz
         s_rssi = self._s_rssi(grid)
+        undo_hz = -corrected_hz if abs(corrected_hz) <= UNDO_CFO_MAX_HZ else 0.0
         decoded = []
         for m in range(self.pool.n_subchannels):
-            found = self._decode_pscch(grid, m, -corrected_hz)
+            found = self._decode_pscch(grid, m, undo_hz)
             if found is None:
                 continue
             sci, n_id_x, n_cs = found
-            result = self._decode_pssch(grid, m, sci, n_id_x, n_ssf, -corrected_hz)
+            result = self._decode_pssch(grid, m, sci, n_id_x, n_ssf, undo_hz)
             if result is not None:
                 n_subchannels, tb, rsrp = result
                 decoded.append(DecodedTransmission(m, n_subchannels, sci, tb, rsrp, n_cs))

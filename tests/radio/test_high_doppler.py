@@ -119,6 +119,16 @@ def test_below_1e_2_at_280_kmh_for_mcs_7_on_15_prb_over_eva():
     assert _bler("eva", 280, 24.0, 300, mcs=7, size=17) < 0.01
 
 
+def test_an_oscillator_offset_near_the_dmrs_limit_is_corrected_not_modelled():
+    """Two vehicles 0.2 ppm apart either way: 2.4 kHz at 5.9 GHz, beyond what the DMRS 214 us apart
+    sample. The CP-based correction must stand (the testbed's design range); modelled as a rotation of
+    the channel instead, 106 of 120 frames were lost at 10 dB (the old receiver: 40 of 100)."""
+    config = LinkConfig(experiment="pssch", mcs=10, payload_bytes=300, channel="eva", cfo_hz=2400.0,
+                        frames_per_batch=5)
+    low, high = sweep(config, [10.0, 20.0], seed=1, stop=StopRule(10**9, 120), workers=1)
+    assert low.bler < 0.5 and high.bler < 0.02
+
+
 def test_flat_rayleigh_at_280_kmh_is_limited_by_the_subframe_ends():
     # One fading process across the band, so nothing to average over frequency: the extrapolated
     # symbols 0, 1 and 12 (estimate error -3 / -10 / -10 dB relative to the channel without noise,
