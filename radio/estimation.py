@@ -40,6 +40,7 @@ from radio.ofdm import all_finite, check_subframe_samples, transform_deprecode, 
 __all__ = [
     "ChannelEstimate",
     "estimate_channel",
+    "estimate_channel_decision_directed",
     "equalize_sc_fdma",
     "estimate_cfo",
     "estimate_cfo_and_std",
@@ -291,6 +292,69 @@ def estimate_data_channel(grid: np.ndarray, first: int, ref_dmrs: np.ndarray, ro
     h, _, noise_var, signal_power, _, error_var = _estimate_kernel(
         grid[_DMRS_ROWS, first:first + m], ref_dmrs, *_default_plan(m), False, rotation_hint_hz, UNDO_MARGIN, _DATA_ROWS)
     return h, noise_var, signal_power, error_var
+
+
+# Decision-directed re-estimation: the time correlation of the per-symbol estimates is Jakes' at the
+# largest design Doppler (the robust design of Li, Cimini & Sollenberger 1998: a Wiener filter designed
+# for the maximum Doppler loses little at a smaller one). The 13 sent symbols, 71 us apart, sample
+# +-7 kHz, so the 2.75 kHz design covers 500 km/h.
+DECISION_DIRECTED_DOPPLER_HZ = WIENER_DOPPLERS_HZ[-1]
+_SENT_ROWS = np.arange(GUARD_SYMBOL)
+
+
+@lru_cache(maxsize=1)
+def _sent_correlation() -> np.ndarray:
+    """J0(2 pi f_D (t_l - t_s)) over the 13 sent symbols at the decision-directed design Doppler."""
+    t = SYMBOL_TIME_S[:GUARD_SYMBOL]
+    r = _jakes(DECISION_DIRECTED_DOPPLER_HZ, t[:, None] - t[None, :])
+    r.setflags(write=False)
+    return r
+
+
+def estimate_channel_decision_directed(grid: np.ndarray, first: int, sent: np.ndarray, noise_var: float,
+                                       signal_power: float, exclude_own: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Decision-directed channel estimate of the allocation at subcarriers first .. first + M of a
+    demodulated grid, with every sent symbol as a pilot: (h on the 9 data symbols, error_var on them).
+
+    sent: (13, M) the REs of symbols 0..12 as transmitted, the DMRS on rows 2, 5, 8, 11 and the data
+    rebuilt from the decoder's decisions (re-encoded, modulated and transform precoded as sent; Valenti
+    & Woerner, "Iterative channel estimation and decoding of pilot symbol assisted turbo codes over
+    flat-fading channels", IEEE JSAC 19(9), 2001, and the SC-FDMA form in e.g. Zhang et al.,
+    "Turbo channel estimation for SC-FDMA", 2008). noise_var and signal_power (per RE, grid units) come
+    from the DMRS estimate. A receiver choice, not a 3GPP clause.
+
+    Frequency: per symbol, the LMMSE estimate of the channel in the DPSS basis of the delay window
+    (the DMRS estimator's basis and uniform-PDP prior): c = (A^H A + N diag(1/mu))^-1 A^H y with
+    A = diag(sent) B, whose error covariance N (A^H A + N diag(1/mu))^-1 gives each symbol's error.
+    Time: a Wiener filter over the 13 per-symbol estimates with Jakes' correlation at
+    DECISION_DIRECTED_DOPPLER_HZ and their own relative errors; with exclude_own, each data symbol's
+    own estimate is left out (for decisions taken with that symbol's own channel estimate, which they
+    agree with whether it is right or not). error_var is that filter's error per RE; decision errors
+    are not in it (the receiver only uses this after a failed CRC)."""
+    m = sent.shape[1]
+    plan = _default_plan(m)
+    centring, basis_t, ratios, half_width = plan[0], plan[2], plan[4], plan[5]
+    power = max(float(signal_power), _TINY)
+    n0 = max(float(noise_var), _TINY)
+    y = grid[:GUARD_SYMBOL, first:first + m].astype(np.complex128)
+    a = (sent * centring.conj())[:, :, None] * basis_t.T[None, :, :]  # (13, M, K): y_l = A_l c_l + noise
+    mu = np.maximum(power * ratios / (2.0 * half_width), _TINY)
+    gram = np.einsum("lmj,lmk->ljk", a.conj(), a) + np.diag(n0 / mu)[None]
+    inverse = np.linalg.inv(gram)
+    coeffs = np.einsum("ljk,lk->lj", inverse, np.einsum("lmj,lm->lj", a.conj(), y))
+    nu = n0 * np.trace(inverse, axis1=1, axis2=2).real / (m * power)  # per-symbol error / channel power
+    r = _sent_correlation()
+    if exclude_own:  # each data symbol interpolated from the other 12 (its own estimate given no weight)
+        gain = np.empty((len(_DATA_ROWS), GUARD_SYMBOL))
+        for n, l in enumerate(_DATA_ROWS):
+            nu_l = nu.copy()
+            nu_l[l] = 1e9
+            gain[n] = np.linalg.solve(r + np.diag(nu_l), r[:, l])
+    else:
+        gain = np.linalg.solve(r + np.diag(nu), r[:, _DATA_ROWS]).T  # (9, 13) Wiener weights
+    error_var = np.maximum(1.0 - np.einsum("ls,sl->l", gain, r[:, _DATA_ROWS]), 0.0) * power
+    h = (gain @ coeffs) @ basis_t * centring.conj()
+    return np.ascontiguousarray(h, dtype=np.complex64), error_var
 
 
 @lru_cache(maxsize=128)

@@ -137,6 +137,19 @@ def encode(tb_bits: np.ndarray, fmt: PsschFormat, n_id_x: int, n_ssf: int, retra
     return unitary_fft(symbols, True, in_place=True)  # transform precoding (36.211 §5.3.3)
 
 
+def hard_symbols(equalised: np.ndarray, fmt: PsschFormat) -> np.ndarray:
+    """The nearest constellation points of equalised, de-precoded PSSCH symbols (9 x 12 N_PRB),
+    transform precoded again: the REs the transmitter would have sent for those decisions."""
+    levels = modulation._LEVELS[fmt.scheme]
+    y = np.asarray(equalised).reshape(SENT_SYMBOLS, fmt.n_subcarriers)
+
+    def nearest(u):
+        return levels[np.abs(u[..., None] - levels).argmin(axis=-1)]
+
+    points = (nearest(y.real) + 1j * nearest(y.imag)).astype(np.complex64)
+    return unitary_fft(points, True, in_place=True)
+
+
 _CRC24A_POLY = crc._POLYNOMIALS["24A"][1]
 _CRC24B_POLY = crc._POLYNOMIALS["24B"][1]
 
@@ -184,6 +197,25 @@ def decode(
     Demodulation, descrambling, channel deinterleaving and rate recovery run as one scatter-add of
     the LLRs (see _coding_plan); each code block is turbo decoded until its CRC passes. A code block
     that fails its CRC24B fails the transport block, so the blocks after it are not decoded."""
+    return _decode(equalised, noise_var, fmt, n_id_x, n_ssf, retransmission, iterations, algorithm, False)[0]
+
+
+def decode_or_guess(
+    equalised: np.ndarray,
+    noise_var: np.ndarray,
+    fmt: PsschFormat,
+    n_id_x: int,
+    n_ssf: int,
+    retransmission: int = 0,
+    iterations: int = 8,
+    algorithm: str = "maxlog",
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """decode, and the decoder's hard decisions of the TBS bits whether or not the CRCs pass (every
+    code block decoded): a failed block's best guess, for decision-directed channel re-estimation."""
+    return _decode(equalised, noise_var, fmt, n_id_x, n_ssf, retransmission, iterations, algorithm, True)
+
+
+def _decode(equalised, noise_var, fmt, n_id_x, n_ssf, retransmission, iterations, algorithm, guess):
     plan = _coding_plan(fmt, _redundancy_version(retransmission))
     seg = plan.seg
     y = np.ascontiguousarray(np.asarray(equalised, dtype=np.complex64).reshape(SENT_SYMBOLS, fmt.n_subcarriers))
@@ -202,15 +234,17 @@ def decode(
         soft[: seg.filler] = ratematch.FILLER_LLR  # d(0) and d(1) of the filler bits: known zeros
         soft[d_len: d_len + seg.filler] = ratematch.FILLER_LLR
     parts = []
+    failed = False
     for r, (k, offset) in enumerate(zip(seg.block_sizes, plan.offsets)):
         d_len = k + 4
         bits, _, ok = turbo.decode_crc(soft[offset: offset + 3 * d_len].reshape(3, d_len), plan.block_crc,
                                        iterations, algorithm)
-        if not ok and seg.c > 1:
-            return None
+        failed = failed or not ok
+        if failed and seg.c > 1 and not guess:
+            return None, None
         # Code block desegmentation (inverse of 36.212 §5.1.2): filler and CRC24B removed.
         parts.append(bits[(seg.filler if r == 0 else 0): k - seg.crc_len])
     bits = parts[0] if len(parts) == 1 else np.concatenate(parts)
-    if crc.remainder_checked(bits, "24A") != 0:
-        return None
-    return bits[: fmt.tbs]
+    if (failed and seg.c > 1) or crc.remainder_checked(bits, "24A") != 0:
+        return None, bits[: fmt.tbs]
+    return bits[: fmt.tbs], bits[: fmt.tbs]

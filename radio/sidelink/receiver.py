@@ -19,10 +19,11 @@ from radio.estimation import (
     cfo_and_std_checked,
     correct_cfo,
     equalize_data,
+    estimate_channel_decision_directed,
     estimate_data_channel,
     pscch_dmrs,
 )
-from radio.numerology import DMRS_SYMBOLS, NUMEROLOGY_20MHZ, SUBCARRIERS_PER_RB, Numerology
+from radio.numerology import DATA_SYMBOLS, DMRS_SYMBOLS, GUARD_SYMBOL, NUMEROLOGY_20MHZ, SUBCARRIERS_PER_RB, Numerology
 from radio.ofdm import ScFdmaDemodulator, check_subframe_samples
 from radio.sidelink import pscch, pssch
 from radio.sidelink.pool import PAPER_POOL, SubchannelConfig
@@ -39,6 +40,11 @@ CFO_CORRECTION_MIN_HZ = 100.0
 # (above 2.5 with probability ~3e-3 over the 4 shifts, which only costs a decoding attempt), a PSCCH
 # at -3 dB per RE ~4.7.
 PSCCH_DETECTION_METRIC = 2.5
+# Decision-directed channel re-estimations after a failed PSSCH CRC (see SidelinkReceiver._decode_pssch).
+# Measured, MCS 9 on 10 PRB, flat Rayleigh 280 km/h, 100 frames at 15 / 24 dB: BLER 0.11 / 0.11 with
+# none, 0.07 / 0.07 re-encoding the decoder's guess twice, 0.05 / 0.05 with the two steps below, 0.04 /
+# 0.05 with three.
+DECISION_DIRECTED_ITERATIONS = 2
 
 
 @dataclass(frozen=True)
@@ -99,6 +105,8 @@ def _band_power(grid, rows, first, n_sub, width):
 
 
 _S_RSSI_ROWS = np.array(S_RSSI_SYMBOLS)
+_DATA_ROWS = list(DATA_SYMBOLS)
+_DMRS_ROWS = list(DMRS_SYMBOLS)
 assert tuple(DMRS_SYMBOLS) == (2, 5, 8, 11)
 
 
@@ -121,6 +129,7 @@ class SidelinkReceiver:
         turbo_iterations: int = 16,
         turbo_algorithm: str = "maxlog",
         correct_frequency_offset: bool = True,
+        decision_directed_iterations: int = DECISION_DIRECTED_ITERATIONS,
     ):
         if pool.n_rb != numerology.n_rb:
             raise ValueError(f"the pool spans {pool.n_rb} RB but the carrier has {numerology.n_rb}")
@@ -129,6 +138,11 @@ class SidelinkReceiver:
         self.turbo_iterations = turbo_iterations
         self.turbo_algorithm = turbo_algorithm
         self.correct_frequency_offset = correct_frequency_offset
+        if isinstance(decision_directed_iterations, bool) or not isinstance(decision_directed_iterations, int) \
+                or decision_directed_iterations < 0:
+            raise ValueError(f"decision_directed_iterations must be an integer >= 0, got {decision_directed_iterations!r}")
+        # Channel re-estimations from the decoder's decisions after a failed PSSCH CRC (0: none).
+        self.decision_directed_iterations = decision_directed_iterations
         self._demodulator = ScFdmaDemodulator(numerology)
         self._pscch_refs = np.stack([pscch_dmrs(n_cs) for n_cs in pscch.PSCCH_CYCLIC_SHIFTS])
         # Read-only like the cached PSSCH DMRS: one compiled estimation kernel serves both channels.
@@ -199,8 +213,28 @@ class SidelinkReceiver:
                                                               rotation_hint_hz)
         if not _snr_db(rsrp, noise_var) > DETECTION_SNR_DB:
             return n_subchannels, None, 0.0
-        symbols, noise_var = equalize_data(grid, first, h, noise_var + error_var)
-        tb = pssch.decode(symbols, noise_var, fmt, n_id_x, n_ssf, sci.retransmission, self.turbo_iterations, self.turbo_algorithm)
+        dmrs = _pssch_dmrs(n_id_x, n_ssf, fmt.n_prb)
+        symbols, eff_var = equalize_data(grid, first, h, noise_var + error_var)
+        decode = (self.turbo_iterations, self.turbo_algorithm)
+        tb, guess = pssch.decode_or_guess(symbols, eff_var, fmt, n_id_x, n_ssf, sci.retransmission, *decode)
+        for iteration in range(self.decision_directed_iterations if tb is None else 0):
+            # Decision-directed re-estimation, only after a failed CRC (estimate_channel_decision_directed):
+            # every sent symbol becomes a pilot. First from the equaliser's own hard decisions, each symbol's
+            # channel interpolated from the others only (its own decisions agree with its own estimate,
+            # right or wrong: a symbol turned by 90 degrees decides to a turned constellation); then from
+            # the decoder's guess re-encoded as the transmitter sent it. Re-equalise and decode each time.
+            sent = np.empty((GUARD_SYMBOL, fmt.n_subcarriers), dtype=np.complex128)
+            sent[_DMRS_ROWS] = dmrs
+            if iteration == 0:
+                sent[_DATA_ROWS] = pssch.hard_symbols(symbols, fmt)
+            else:
+                sent[_DATA_ROWS] = pssch.encode(guess, fmt, n_id_x, n_ssf, sci.retransmission)
+            h, error_var = estimate_channel_decision_directed(grid, first, sent, noise_var, rsrp,
+                                                              exclude_own=iteration == 0)
+            symbols, eff_var = equalize_data(grid, first, h, noise_var + error_var)
+            tb, guess = pssch.decode_or_guess(symbols, eff_var, fmt, n_id_x, n_ssf, sci.retransmission, *decode)
+            if tb is not None:
+                break
         return n_subchannels, tb, rsrp / self.numerology.n_fft  # RSRP: noise removed, per resource element
 
     def _allocation(self, m: int, riv: int, mcs: int, transmission_format: int):
