@@ -17,6 +17,7 @@ import os
 import time
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # one core, as hil/launcher.py runs the nodes
 
 import numpy as np  # noqa: E402
 
@@ -32,15 +33,18 @@ from radio.sidelink.sci import pack  # noqa: E402
 from radio.sidelink.transmitter import SidelinkTransmitter, make_transmission, pssch_format  # noqa: E402
 
 
+CLOCK = time.perf_counter
+
+
 def best_of(fn, repeats=200, rounds=5):
-    """Median over `rounds` of the mean time of `repeats` calls, in microseconds."""
+    """Median over `rounds` of the mean time of `repeats` calls, in microseconds (CLOCK: wall or CPU)."""
     fn()
     times = []
     for _ in range(rounds):
-        start = time.perf_counter()
+        start = CLOCK()
         for _ in range(repeats):
             fn()
-        times.append((time.perf_counter() - start) / repeats * 1e6)
+        times.append((CLOCK() - start) / repeats * 1e6)
     return float(np.median(times))
 
 
@@ -85,10 +89,33 @@ def stages(pool, tx, samples) -> None:
         print(f"  {name:58s} {best_of(fn, repeats=100):8.1f} us")
 
 
+def failed_pssch(pool, tx, rng) -> None:
+    """A subframe whose SCI decodes but whose PSSCH fails its CRC (64QAM at 8 dB): the receiver with and
+    without the decision-directed re-estimations it runs only then, and a decodable subframe with
+    them enabled and disabled (they must cost nothing there)."""
+    tx_chain = SidelinkTransmitter(pool=pool)
+    clean = tx_chain.transmit([tx], 0)
+    bad = awgn(clean, 10 ** (-8 / 10), rng)
+    good = awgn(clean, 10 ** (-25 / 10), rng)
+    row = []
+    for iterations in (0, SidelinkReceiver().decision_directed_iterations):
+        rx_chain = SidelinkReceiver(pool=pool, decision_directed_iterations=iterations)
+        (decoded,) = rx_chain.receive(bad, 0).decoded
+        assert decoded.transport_block is None, "the failed-PSSCH subframe must fail"
+        row.append((iterations, best_of(lambda: rx_chain.receive(bad, 0), repeats=20),
+                    best_of(lambda: rx_chain.receive(good, 0))))
+    for iterations, t_bad, t_good in row:
+        print(f"rx, {iterations} decision-directed re-estimations: PSSCH CRC failed {t_bad:8.1f} us, "
+              f"decoded {t_good:8.1f} us")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--stages", action="store_true", help="also time the stages of the paper-pool case")
+    parser.add_argument("--cpu", action="store_true", help="process CPU time instead of wall time (loaded machine)")
     args = parser.parse_args()
+    global CLOCK
+    CLOCK = time.process_time if args.cpu else time.perf_counter
     rng = np.random.default_rng(0)
     payload = rng.integers(0, 256, 300, dtype=np.uint8).tobytes()
     cases = [
@@ -110,6 +137,7 @@ def main() -> None:
         t_noise = best_of(lambda: rx_chain.receive(noise, 0))
         print(f"{name:58s} {t_tx:8.1f} {t_rx:8.1f} {t_noise:15.1f}")
     print("goals: transmit <= 300 us, receive <= 500 us (one core)")
+    failed_pssch(*first_case[:2], rng)
     if args.stages:
         print(f"stages, {cases[0][0]}:")
         stages(*first_case)

@@ -333,15 +333,19 @@ def estimate_channel_decision_directed(grid: np.ndarray, first: int, sent: np.nd
     are not in it (the receiver only uses this after a failed CRC)."""
     m = sent.shape[1]
     plan = _default_plan(m)
-    centring, basis_t, ratios, half_width = plan[0], plan[2], plan[4], plan[5]
+    centring, ratios, half_width = plan[0], plan[4], plan[5]
+    # Directions concentrated below 1e-6 get LMMSE weights below 1 % at 30 dB: not worth their K^2 M cost.
+    ratios = ratios[ratios > 1e-6]
+    basis_t = plan[2][:ratios.size]
     power = max(float(signal_power), _TINY)
     n0 = max(float(noise_var), _TINY)
     y = grid[:GUARD_SYMBOL, first:first + m].astype(np.complex128)
-    a = (sent * centring.conj())[:, :, None] * basis_t.T[None, :, :]  # (13, M, K): y_l = A_l c_l + noise
+    # y_l = A_l c_l + noise with A_l = diag(sent_l conj(centring)) B, B real: A^H A = B^T diag|sent_l|^2 B
+    # is real, and A^H y_l = B^T (conj(sent_l) centring y_l).
     mu = np.maximum(power * ratios / (2.0 * half_width), _TINY)
-    gram = np.einsum("lmj,lmk->ljk", a.conj(), a) + np.diag(n0 / mu)[None]
+    gram = (basis_t[None] * (np.abs(sent) ** 2)[:, None, :]) @ basis_t.T + np.diag(n0 / mu)[None]
     inverse = np.linalg.inv(gram)
-    coeffs = np.einsum("ljk,lk->lj", inverse, np.einsum("lmj,lm->lj", a.conj(), y))
+    coeffs = (inverse @ (basis_t @ (sent.conj() * centring * y).T).T[:, :, None])[:, :, 0]
     nu = n0 * np.trace(inverse, axis1=1, axis2=2).real / (m * power)  # per-symbol error / channel power
     r = _sent_correlation()
     if exclude_own:  # each data symbol interpolated from the other 12 (its own estimate given no weight)

@@ -24,6 +24,7 @@ from radio.channel.fading import DOPPLER_SPECTRA, PROFILES, FadingChannel, doppl
 from radio.channel.noise import awgn
 from radio.numerology import NUMEROLOGY_20MHZ, SUBCARRIERS_PER_RB
 from radio.sidelink.pool import PAPER_POOL, SubchannelConfig
+from radio.sidelink.receiver import DECISION_DIRECTED_ITERATIONS
 
 EXPERIMENTS = ("uncoded", "tbcc", "turbo", "pscch", "pssch")
 RECEIVERS = ("estimated", "genie")
@@ -56,6 +57,8 @@ class LinkConfig:
     doppler_spectrum: str = "clarke"  # fading: "clarke" (one end moving) or "v2v" (both ends, radio.channel.fading)
     receiver: str = "estimated"  # IQ chains: "estimated" (DMRS) or "genie" (the fading generator's true channel)
     frames_per_batch: int = 20
+    # IQ chains, "estimated": PSSCH channel re-estimations from decisions after a failed CRC (receiver.py)
+    decision_directed_iterations: int = DECISION_DIRECTED_ITERATIONS
 
     def __post_init__(self) -> None:
         if self.experiment not in EXPERIMENTS:
@@ -209,7 +212,8 @@ def _chain(config: LinkConfig):
     from radio.sidelink.transmitter import SidelinkTransmitter
 
     numerology = NUMEROLOGY_20MHZ
-    return SidelinkTransmitter(numerology, config.pool), SidelinkReceiver(numerology, config.pool)
+    return SidelinkTransmitter(numerology, config.pool), SidelinkReceiver(
+        numerology, config.pool, decision_directed_iterations=config.decision_directed_iterations)
 
 
 def _iq_channel(config: LinkConfig, rng: np.random.Generator):

@@ -41,9 +41,10 @@ CFO_CORRECTION_MIN_HZ = 100.0
 # at -3 dB per RE ~4.7.
 PSCCH_DETECTION_METRIC = 2.5
 # Decision-directed channel re-estimations after a failed PSSCH CRC (see SidelinkReceiver._decode_pssch).
-# Measured, MCS 9 on 10 PRB, flat Rayleigh 280 km/h, 100 frames at 15 / 24 dB: BLER 0.11 / 0.11 with
-# none, 0.07 / 0.07 re-encoding the decoder's guess twice, 0.05 / 0.05 with the two steps below, 0.04 /
-# 0.05 with three.
+# Measured, MCS 9 on 10 PRB (tests/radio/test_high_doppler.py's seeds), BLER with 0 / 2 / 4 / 6 of them:
+# flat Rayleigh 280 km/h, 24 dB (300 frames) 0.097 / 0.043 / 0.020 / 0.013, 15 dB (200) 0.14 / 0.075 /
+# 0.060 / 0.045; 500 km/h, 24 dB (100) 0.96 / 0.84 / 0.72 / 0.64. Each costs ~1.5 ms on a failed 24-PRB
+# subframe (benchmarks/bench_sidelink.py), nothing on a decodable one.
 DECISION_DIRECTED_ITERATIONS = 2
 
 
@@ -219,18 +220,21 @@ class SidelinkReceiver:
         tb, guess = pssch.decode_or_guess(symbols, eff_var, fmt, n_id_x, n_ssf, sci.retransmission, *decode)
         for iteration in range(self.decision_directed_iterations if tb is None else 0):
             # Decision-directed re-estimation, only after a failed CRC (estimate_channel_decision_directed):
-            # every sent symbol becomes a pilot. First from the equaliser's own hard decisions, each symbol's
-            # channel interpolated from the others only (its own decisions agree with its own estimate,
-            # right or wrong: a symbol turned by 90 degrees decides to a turned constellation); then from
-            # the decoder's guess re-encoded as the transmitter sent it. Re-equalise and decode each time.
+            # every sent symbol becomes a pilot. Alternately from the equaliser's own hard decisions, each
+            # symbol's channel interpolated from the others only (its own decisions agree with its own
+            # estimate, right or wrong: a symbol turned by 90 degrees decides to a turned constellation),
+            # and from the decoder's guess re-encoded as the transmitter sent it (better once the decoder
+            # is close; far from it, the recursive code spreads each wrong bit over many parity bits:
+            # measured 40 % wrong symbols re-encoded against 15 % decided). Re-equalise, decode each time.
+            from_decisions = iteration % 2 == 0
             sent = np.empty((GUARD_SYMBOL, fmt.n_subcarriers), dtype=np.complex128)
             sent[_DMRS_ROWS] = dmrs
-            if iteration == 0:
+            if from_decisions:
                 sent[_DATA_ROWS] = pssch.hard_symbols(symbols, fmt)
             else:
                 sent[_DATA_ROWS] = pssch.encode(guess, fmt, n_id_x, n_ssf, sci.retransmission)
             h, error_var = estimate_channel_decision_directed(grid, first, sent, noise_var, rsrp,
-                                                              exclude_own=iteration == 0)
+                                                              exclude_own=from_decisions)
             symbols, eff_var = equalize_data(grid, first, h, noise_var + error_var)
             tb, guess = pssch.decode_or_guess(symbols, eff_var, fmt, n_id_x, n_ssf, sci.retransmission, *decode)
             if tb is not None:

@@ -9,7 +9,7 @@ from scipy.special import j0
 
 from radio.channel.fading import FadingChannel, doppler_hz
 from radio.dmrs import _pssch_dmrs
-from radio.estimation import estimate_channel
+from radio.estimation import estimate_channel, estimate_channel_decision_directed
 from radio.linklevel import LinkConfig, StopRule, genie_channel, sweep
 from radio.numerology import DATA_SYMBOLS, DMRS_SYMBOLS, NUMEROLOGY_20MHZ
 from radio.sidelink.pool import SubchannelConfig
@@ -96,22 +96,25 @@ def test_time_interpolation_error_without_noise(profile, kmh, bound_db):
     assert abs(err_db - pred_db) < 4.0
 
 
-def _bler(channel, kmh, snr_db, frames, mcs=9, size=12, receiver="estimated", experiment="pssch", seed=21):
+def _bler(channel, kmh, snr_db, frames, mcs=9, size=12, receiver="estimated", experiment="pssch", seed=21,
+          decision_directed=2):
     config = LinkConfig(experiment=experiment, mcs=mcs, payload_bytes=190, channel=channel, speed_mps=kmh * KMH,
                         pool=SubchannelConfig(n_subchannels=2, subchannel_size_rb=size), receiver=receiver,
-                        frames_per_batch=5)
+                        frames_per_batch=5, decision_directed_iterations=decision_directed)
     (point,) = sweep(config, [snr_db], seed=seed, stop=StopRule(10**9, frames), workers=1)
     return point.bler
 
 
 # PSSCH, 190 B at MCS 9 on 10 PRB (QPSK, rate 0.65), through IQ. The old estimator (linear
 # interpolation, rotation removed) measured BLER 0.82 at EVA 280 km/h and 24 dB, and 0.5-0.6 on flat
-# Rayleigh; the PSCCH 5.5 % at EVA 280 km/h and 16 dB (400 frames).
+# Rayleigh; the PSCCH 5.5 % at EVA 280 km/h and 16 dB (400 frames). The figures in the comments below
+# are for these seeds, with the receiver's 2 decision-directed re-estimations and without them
+# (decision_directed=0: the Wiener DMRS estimator alone, which each bound fails).
 
 
 def test_no_error_floor_at_280_kmh_over_eva():
-    # Measured 0.017 over 600 frames (benchmarks/link_curves.py); the genie 0.
-    assert _bler("eva", 280, 24.0, 300) < 0.04
+    # 0 of 300 (0.010 over 600 frames, benchmarks/link_curves.py), without re-estimation 5 of 300; the genie 0.
+    assert _bler("eva", 280, 24.0, 300) < 0.01
 
 
 def test_below_1e_2_at_280_kmh_for_mcs_7_on_15_prb_over_eva():
@@ -122,21 +125,59 @@ def test_below_1e_2_at_280_kmh_for_mcs_7_on_15_prb_over_eva():
 def test_flat_rayleigh_at_280_kmh_is_limited_by_the_subframe_ends():
     # One fading process across the band, so nothing to average over frequency: the extrapolated
     # symbols 0, 1 and 12 (estimate error -3 / -10 / -10 dB relative to the channel without noise,
-    # the 4-DMRS Wiener bound) leave a floor of ~0.06 (0.07 over 600 frames), the genie ~0.002.
-    bler = _bler("rayleigh", 280, 24.0, 300)
-    assert bler < 0.12
+    # the 4-DMRS Wiener bound) left a floor of 0.097 here (0.070 over 600 frames); re-estimating from
+    # decisions 0.043 (0.028 over 600), the genie ~0.002.
+    assert _bler("rayleigh", 280, 24.0, 300) < 0.07
     assert _bler("rayleigh", 280, 24.0, 300, receiver="genie") < 0.02
 
 
-@pytest.mark.parametrize("kmh,gap_db", [(140, 2.0), (280, 4.0)])
-def test_gap_to_the_genie_receiver_over_eva(kmh, gap_db):
-    # BLER(receiver, S + gap) <= BLER(genie, S) at S where the genie is near 10 % puts the receiver's
-    # curve within `gap` of the genie's there (both curves fall with SNR). Measured gaps at 10 % BLER:
-    # 0.2 dB at 140 km/h and 3.5 dB at 280 km/h (the extrapolated subframe ends).
-    snr = 10.5 if kmh == 140 else 9.5
-    genie = _bler("eva", kmh, snr, 200, receiver="genie")
+@pytest.mark.parametrize("channel,kmh,snr,gap_db", [("eva", 140, 10.5, 2.0), ("eva", 280, 9.5, 2.0),
+                                                    ("rayleigh", 280, 11.0, 3.0)])
+def test_gap_to_the_genie_receiver(channel, kmh, snr, gap_db):
+    # BLER(receiver, S + gap) <= BLER(genie, S) at S where the genie is near 10-20 % puts the receiver's
+    # curve within `gap` of the genie's there (both curves fall with SNR). Here: EVA 280 km/h genie 0.17
+    # at 9.5 dB, receiver 0.16 at 11.5 (0.195 without re-estimation); flat 280 km/h genie 0.165 at 11 dB,
+    # receiver 0.12 at 14 (0.175). Gaps at 10 % BLER (link_curves.py): 0.2 dB (EVA 140), 2.4 (EVA 280,
+    # 3.5 before), 4.4 (flat 280, 9.8 before).
+    genie = _bler(channel, kmh, snr, 200, receiver="genie")
     assert 0.03 < genie < 0.3
-    assert _bler("eva", kmh, snr + gap_db, 200) <= genie
+    assert _bler(channel, kmh, snr + gap_db, 200) <= genie
+
+
+def test_some_subframes_decode_at_500_kmh():
+    # 2.73 kHz of Doppler is more than DMRS 214 us apart sample: the DMRS estimate alone decodes 7 of
+    # 200 (0.965) at 24 dB; with all 13 sent symbols as pilots after a failed CRC, 35 (0.825).
+    assert _bler("rayleigh", 500, 24.0, 200) < 0.9
+
+
+def test_decision_directed_estimate_with_the_right_symbols_is_near_the_true_channel():
+    # Against the generator's true channel: with the right sent symbols on all 13 symbols as pilots and
+    # a 30 dB SNR, the estimate on the data symbols is within -20 dB of the channel even at 500 km/h,
+    # where the 4 DMRS alone leave -2 dB (see test_time_interpolation_error_without_noise); leaving each
+    # symbol's own estimate out (exclude_own) costs a few dB at most.
+    num = NUMEROLOGY_20MHZ
+    rng = np.random.default_rng(4)
+    ch = FadingChannel("EVA", doppler_hz(500 * KMH), num.sample_rate_hz, 7)
+    ref = _pssch_dmrs(123, 0, 10)
+    errors = {False: 0.0, True: 0.0}
+    dmrs_only = power = 0.0
+    for i in range(20):
+        h = genie_channel(ch, num, i * 10 * 30720)[:, 300:420]
+        sent = np.exp(2j * np.pi * rng.random((13, 120)))
+        sent[DMRS] = ref
+        noise = (rng.standard_normal((14, 120)) + 1j * rng.standard_normal((14, 120))) * np.sqrt(0.5e-3)
+        grid = np.zeros((14, 1200), np.complex64)
+        grid[:13, 300:420] = h[:13] * sent + noise[:13]
+        for exclude in (False, True):
+            est, error_var = estimate_channel_decision_directed(grid, 300, sent, 1e-3, 1.0, exclude_own=exclude)
+            errors[exclude] += np.mean(np.abs(est - h[DATA]) ** 2)
+            assert est.shape == (9, 120) and error_var.shape == (9,)
+        dmrs_only += np.mean(np.abs(estimate_channel(grid[DMRS, 300:420], ref, track_rotation=False).h[DATA]
+                                    - h[DATA]) ** 2)
+        power += np.mean(np.abs(h[DATA]) ** 2)
+    assert 10 * np.log10(errors[False] / power) < -20.0
+    assert 10 * np.log10(errors[True] / power) < -17.0
+    assert 10 * np.log10(dmrs_only / power) > -8.0
 
 
 def test_pscch_has_no_floor_at_280_kmh():

@@ -1,0 +1,60 @@
+"""The pieces of the PSSCH receiver's decision-directed re-estimation: the decoder's guess of a failed
+transport block, the hard decisions re-precoded, and the receiver's switch."""
+import numpy as np
+import pytest
+
+from radio.channel.noise import awgn
+from radio.ofdm import transform_deprecode
+from radio.sidelink import pssch
+from radio.sidelink.pool import PAPER_POOL
+from radio.sidelink.receiver import SidelinkReceiver
+from radio.sidelink.transmitter import SidelinkTransmitter, make_transmission
+
+
+@pytest.mark.parametrize("mcs,n_prb", [(9, 10), (14, 24)])  # one code block, and C = 2 (16QAM, TBS 6200)
+def test_decode_or_guess(mcs, n_prb):
+    rng = np.random.default_rng(3)
+    fmt = pssch.PsschFormat.from_mcs(mcs, n_prb)
+    tb = rng.integers(0, 2, fmt.tbs).astype(np.uint8)
+    x = transform_deprecode(pssch.encode(tb, fmt, 77, 3))
+    nv = np.full(9, 0.01)
+    decoded, guess = pssch.decode_or_guess(x, nv, fmt, 77, 3)
+    np.testing.assert_array_equal(decoded, tb)
+    np.testing.assert_array_equal(guess, tb)
+    # A few symbols turned by 90 degrees (a wrong channel estimate) fail the CRC, but the guess is mostly right.
+    bad = x.copy()
+    bad[0] *= 1j
+    bad[8] *= 1j
+    decoded, guess = pssch.decode_or_guess(bad, nv, fmt, 77, 3)
+    assert decoded is None and pssch.decode(bad, nv, fmt, 77, 3) is None
+    assert guess.shape == (fmt.tbs,) and 0 < np.mean(guess != tb) < 0.3
+
+
+@pytest.mark.parametrize("mcs", [9, 15, 21])  # QPSK, 16QAM, 64QAM (format 1)
+def test_hard_symbols_rebuild_the_sent_res(mcs):
+    tf = 1 if mcs == 21 else 0
+    fmt = pssch.PsschFormat.from_mcs(mcs, 10, tf)
+    rng = np.random.default_rng(mcs)
+    sent = pssch.encode(rng.integers(0, 2, fmt.tbs).astype(np.uint8), fmt, 5, 1)
+    noisy = transform_deprecode(sent) + 0.02 * (rng.standard_normal(sent.shape) + 1j * rng.standard_normal(sent.shape))
+    np.testing.assert_allclose(pssch.hard_symbols(noisy, fmt), sent, atol=1e-5)
+
+
+def test_receiver_re_estimates_only_after_a_failed_crc(monkeypatch):
+    tx = make_transmission(PAPER_POOL, bytes(300), 1, mcs=21, transmission_format=1)
+    clean = SidelinkTransmitter(pool=PAPER_POOL).transmit([tx], 0)
+    rng = np.random.default_rng(0)
+    calls = []
+    original = pssch.encode
+    monkeypatch.setattr(pssch, "encode", lambda *a, **k: calls.append(1) or original(*a, **k))
+    for iterations in (0, 2, 4):
+        rx = SidelinkReceiver(pool=PAPER_POOL, decision_directed_iterations=iterations)
+        calls.clear()
+        (good,) = rx.receive(awgn(clean, 10 ** -2.5, rng), 0).decoded
+        assert good.transport_block is not None and not calls
+        (bad,) = rx.receive(awgn(clean, 10 ** -0.8, rng), 0).decoded  # 64QAM at 8 dB: the SCI decodes, the TB not
+        assert bad.transport_block is None
+        assert len(calls) == iterations // 2  # every second re-estimation re-encodes the decoder's guess
+    for wrong in (-1, 1.5, True, "2"):
+        with pytest.raises(ValueError, match="decision_directed_iterations"):
+            SidelinkReceiver(decision_directed_iterations=wrong)
