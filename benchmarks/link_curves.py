@@ -9,6 +9,7 @@ each curve: the SNR of 10 % BLER (log-linear between the two points around it) a
 BLER at 24 dB from more frames.
 
     python benchmarks/link_curves.py [--workers 1] [--frames 150] [--floor-frames 1000] [--out out/link_curves]
+        [--decision-directed N]
 
 Writes curves.json (every point), curves.md (the tables for the README) and curves.png; a whole run
 takes ~20-40 min of one core. Seeded: the same command gives the same numbers. `--replot DIR` redraws
@@ -32,13 +33,14 @@ SNRS_DB = [float(s) for s in range(0, 31, 3)]
 TARGET_BLER = 0.1
 
 
-def config(fmt: str, channel: str, kmh: float, receiver: str) -> LinkConfig:
+def config(fmt: str, channel: str, kmh: float, receiver: str, decision_directed: int | None = None) -> LinkConfig:
     mcs, size = FORMATS[fmt]
+    dd = {} if decision_directed is None else {"decision_directed_iterations": decision_directed}
     # Two frames per batch: each batch draws its own channel, so a static (0 km/h) channel is still
     # averaged over many realisations.
     return LinkConfig(experiment="pssch", mcs=mcs, payload_bytes=190, channel=channel, speed_mps=kmh / 3.6,
                       pool=SubchannelConfig(n_subchannels=2, subchannel_size_rb=size), receiver=receiver,
-                      frames_per_batch=2)
+                      frames_per_batch=2, **dd)
 
 
 def snr_at(points: list[dict], target: float = TARGET_BLER) -> float | None:
@@ -57,6 +59,8 @@ def main() -> None:
     parser.add_argument("--floor-frames", type=int, default=1000, help="frames of the 24 dB point at 280 km/h")
     parser.add_argument("--out", type=Path, default=Path("out/link_curves"))
     parser.add_argument("--formats", nargs="+", default=list(FORMATS), choices=list(FORMATS))
+    parser.add_argument("--decision-directed", type=int, default=None,
+                        help="the receiver's re-estimations after a failed PSSCH CRC (default: the receiver's)")
     parser.add_argument("--replot", type=Path, default=None, help="redraw from DIR/curves.json only")
     args = parser.parse_args()
     if args.replot is not None:
@@ -72,11 +76,11 @@ def main() -> None:
                 row = {"format": fmt, "channel": channel, "kmh": kmh}
                 for receiver in ("estimated", "genie"):
                     stop = StopRule(min_frame_errors=40, max_frames=args.frames, min_bler=0.02)
-                    points = [p.as_row() for p in sweep(config(fmt, channel, kmh, receiver), SNRS_DB, seed=10,
-                                                         stop=stop, workers=args.workers)]
+                    chain = config(fmt, channel, kmh, receiver, args.decision_directed)
+                    points = [p.as_row() for p in sweep(chain, SNRS_DB, seed=10, stop=stop, workers=args.workers)]
                     row[receiver] = {"points": points, "snr_10pct_db": snr_at(points)}
                     if kmh == 280:
-                        (p24,) = sweep(config(fmt, channel, kmh, receiver), [24.0], seed=11,
+                        (p24,) = sweep(chain, [24.0], seed=11,
                                        stop=StopRule(10**9, args.floor_frames), workers=args.workers)
                         row[receiver]["bler_24db"] = p24.as_row()
                 print(json.dumps({k: row[k] for k in ("format", "channel", "kmh")}),

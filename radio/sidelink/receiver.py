@@ -139,9 +139,9 @@ class SidelinkReceiver:
         self.turbo_iterations = turbo_iterations
         self.turbo_algorithm = turbo_algorithm
         self.correct_frequency_offset = correct_frequency_offset
-        if isinstance(decision_directed_iterations, bool) or not isinstance(decision_directed_iterations, int) \
-                or decision_directed_iterations < 0:
-            raise ValueError(f"decision_directed_iterations must be an integer >= 0, got {decision_directed_iterations!r}")
+        dd = decision_directed_iterations
+        if isinstance(dd, bool) or not isinstance(dd, int) or dd < 0:
+            raise ValueError(f"decision_directed_iterations must be an integer >= 0, got {dd!r}")
         # Channel re-estimations from the decoder's decisions after a failed PSSCH CRC (0: none).
         self.decision_directed_iterations = decision_directed_iterations
         self._demodulator = ScFdmaDemodulator(numerology)
