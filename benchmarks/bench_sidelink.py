@@ -89,24 +89,29 @@ def stages(pool, tx, samples) -> None:
         print(f"  {name:58s} {best_of(fn, repeats=100):8.1f} us")
 
 
-def failed_pssch(pool, tx, rng) -> None:
+def failed_pssch(pool, tx, rng, rounds=7) -> None:
     """A subframe whose SCI decodes but whose PSSCH fails its CRC (64QAM at 8 dB): the receiver with and
-    without the decision-directed re-estimations it runs only then, and a decodable subframe with
-    them enabled and disabled (they must cost nothing there)."""
+    without the decision-directed re-estimations it runs only then, and a decodable subframe with them
+    enabled and disabled (they must cost nothing there). The two settings alternate over `rounds`
+    rounds and the best of each is kept, so that a loaded machine's slow spells hit both alike."""
     tx_chain = SidelinkTransmitter(pool=pool)
     clean = tx_chain.transmit([tx], 0)
     bad = awgn(clean, 10 ** (-8 / 10), rng)
     good = awgn(clean, 10 ** (-25 / 10), rng)
-    row = []
-    for iterations in (0, SidelinkReceiver().decision_directed_iterations):
-        rx_chain = SidelinkReceiver(pool=pool, decision_directed_iterations=iterations)
+    settings = (0, SidelinkReceiver().decision_directed_iterations)
+    receivers = [SidelinkReceiver(pool=pool, decision_directed_iterations=n) for n in settings]
+    for rx_chain in receivers:
         (decoded,) = rx_chain.receive(bad, 0).decoded
         assert decoded.transport_block is None, "the failed-PSSCH subframe must fail"
-        row.append((iterations, best_of(lambda: rx_chain.receive(bad, 0), repeats=20),
-                    best_of(lambda: rx_chain.receive(good, 0))))
-    for iterations, t_bad, t_good in row:
-        print(f"rx, {iterations} decision-directed re-estimations: PSSCH CRC failed {t_bad:8.1f} us, "
-              f"decoded {t_good:8.1f} us")
+    best = {n: [np.inf, np.inf] for n in settings}
+    for _ in range(rounds):
+        for n, rx_chain in zip(settings, receivers):
+            t_bad = best_of(lambda: rx_chain.receive(bad, 0), repeats=10, rounds=1)
+            t_good = best_of(lambda: rx_chain.receive(good, 0), repeats=100, rounds=1)
+            best[n] = [min(best[n][0], t_bad), min(best[n][1], t_good)]
+    for n, (t_bad, t_good) in best.items():
+        print(f"rx, {n} decision-directed re-estimations: PSSCH CRC failed {t_bad:8.1f} us, "
+              f"decoded {t_good:8.1f} us (best of {rounds} alternating rounds)")
 
 
 def main() -> None:

@@ -43,8 +43,8 @@ PSCCH_DETECTION_METRIC = 2.5
 # Decision-directed channel re-estimations after a failed PSSCH CRC (see SidelinkReceiver._decode_pssch).
 # Measured, MCS 9 on 10 PRB (tests/radio/test_high_doppler.py's seeds), BLER with 0 / 2 / 4 / 6 of them:
 # flat Rayleigh 280 km/h, 24 dB (300 frames) 0.097 / 0.043 / 0.020 / 0.013, 15 dB (200) 0.14 / 0.075 /
-# 0.060 / 0.045; 500 km/h, 24 dB (100) 0.96 / 0.84 / 0.72 / 0.64. Each costs ~1.5 ms on a failed 24-PRB
-# subframe (benchmarks/bench_sidelink.py), nothing on a decodable one.
+# 0.060 / 0.045; 500 km/h, 24 dB (100) 0.96 / 0.84 / 0.72 / 0.64. Each costs ~1.5-2 ms on a failed
+# 24-PRB subframe (benchmarks/bench_sidelink.py), nothing on a decodable one.
 DECISION_DIRECTED_ITERATIONS = 2
 
 
