@@ -299,7 +299,6 @@ def estimate_data_channel(grid: np.ndarray, first: int, ref_dmrs: np.ndarray, ro
 # for the maximum Doppler loses little at a smaller one). The 13 sent symbols, 71 us apart, sample
 # +-7 kHz, so the 2.75 kHz design covers 500 km/h.
 DECISION_DIRECTED_DOPPLER_HZ = WIENER_DOPPLERS_HZ[-1]
-_SENT_ROWS = np.arange(GUARD_SYMBOL)
 
 
 @lru_cache(maxsize=1)
@@ -312,16 +311,17 @@ def _sent_correlation() -> np.ndarray:
 
 
 def estimate_channel_decision_directed(grid: np.ndarray, first: int, sent: np.ndarray, noise_var: float,
-                                       signal_power: float, exclude_own: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                                       signal_power: float, exclude_own: bool = False
+                                       ) -> tuple[np.ndarray, np.ndarray]:
     """Decision-directed channel estimate of the allocation at subcarriers first .. first + M of a
     demodulated grid, with every sent symbol as a pilot: (h on the 9 data symbols, error_var on them).
 
     sent: (13, M) the REs of symbols 0..12 as transmitted, the DMRS on rows 2, 5, 8, 11 and the data
-    rebuilt from the decoder's decisions (re-encoded, modulated and transform precoded as sent; Valenti
-    & Woerner, "Iterative channel estimation and decoding of pilot symbol assisted turbo codes over
-    flat-fading channels", IEEE JSAC 19(9), 2001, and the SC-FDMA form in e.g. Zhang et al.,
-    "Turbo channel estimation for SC-FDMA", 2008). noise_var and signal_power (per RE, grid units) come
-    from the DMRS estimate. A receiver choice, not a 3GPP clause.
+    rebuilt from the receiver's decisions (hard decisions or the decoder's guess re-encoded, modulated
+    and transform precoded as sent: iterative channel estimation and decoding, Valenti & Woerner,
+    "Iterative channel estimation and decoding of pilot symbol assisted turbo codes over flat-fading
+    channels", IEEE JSAC 19(9), 2001). noise_var and signal_power (per RE, grid units) come from the
+    DMRS estimate. A receiver choice, not a 3GPP clause.
 
     Frequency: per symbol, the LMMSE estimate of the channel in the DPSS basis of the delay window
     (the DMRS estimator's basis and uniform-PDP prior): c = (A^H A + N diag(1/mu))^-1 A^H y with

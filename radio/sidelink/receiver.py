@@ -23,7 +23,14 @@ from radio.estimation import (
     estimate_data_channel,
     pscch_dmrs,
 )
-from radio.numerology import DATA_SYMBOLS, DMRS_SYMBOLS, GUARD_SYMBOL, NUMEROLOGY_20MHZ, SUBCARRIERS_PER_RB, Numerology
+from radio.numerology import (
+    DATA_SYMBOLS,
+    DMRS_SYMBOLS,
+    GUARD_SYMBOL,
+    NUMEROLOGY_20MHZ,
+    SUBCARRIERS_PER_RB,
+    Numerology,
+)
 from radio.ofdm import ScFdmaDemodulator, check_subframe_samples
 from radio.sidelink import pscch, pssch
 from radio.sidelink.pool import PAPER_POOL, SubchannelConfig
@@ -210,11 +217,10 @@ class SidelinkReceiver:
         if allocation is None:
             return None  # the SCI announces an allocation or MCS this pool cannot carry
         n_subchannels, fmt, first = allocation
-        h, noise_var, rsrp, error_var = estimate_data_channel(grid, first, _pssch_dmrs(n_id_x, n_ssf, fmt.n_prb),
-                                                              rotation_hint_hz)
+        dmrs = _pssch_dmrs(n_id_x, n_ssf, fmt.n_prb)
+        h, noise_var, rsrp, error_var = estimate_data_channel(grid, first, dmrs, rotation_hint_hz)
         if not _snr_db(rsrp, noise_var) > DETECTION_SNR_DB:
             return n_subchannels, None, 0.0
-        dmrs = _pssch_dmrs(n_id_x, n_ssf, fmt.n_prb)
         symbols, eff_var = equalize_data(grid, first, h, noise_var + error_var)
         decode = (self.turbo_iterations, self.turbo_algorithm)
         tb, guess = pssch.decode_or_guess(symbols, eff_var, fmt, n_id_x, n_ssf, sci.retransmission, *decode)
