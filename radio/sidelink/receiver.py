@@ -19,10 +19,18 @@ from radio.estimation import (
     cfo_and_std_checked,
     correct_cfo,
     equalize_data,
+    estimate_channel_decision_directed,
     estimate_data_channel,
     pscch_dmrs,
 )
-from radio.numerology import DMRS_SYMBOLS, NUMEROLOGY_20MHZ, SUBCARRIERS_PER_RB, Numerology
+from radio.numerology import (
+    DATA_SYMBOLS,
+    DMRS_SYMBOLS,
+    GUARD_SYMBOL,
+    NUMEROLOGY_20MHZ,
+    SUBCARRIERS_PER_RB,
+    Numerology,
+)
 from radio.ofdm import ScFdmaDemodulator, check_subframe_samples
 from radio.sidelink import pscch, pssch
 from radio.sidelink.pool import PAPER_POOL, SubchannelConfig
@@ -45,6 +53,12 @@ UNDO_CFO_MAX_HZ = 2000.0
 # (above 2.5 with probability ~3e-3 over the 4 shifts, which only costs a decoding attempt), a PSCCH
 # at -3 dB per RE ~4.7.
 PSCCH_DETECTION_METRIC = 2.5
+# Decision-directed channel re-estimations after a failed PSSCH CRC (see SidelinkReceiver._decode_pssch).
+# Measured, MCS 9 on 10 PRB (tests/radio/test_high_doppler.py's seeds), BLER with 0 / 2 / 4 / 6 of them:
+# flat Rayleigh 280 km/h, 24 dB (300 frames) 0.097 / 0.043 / 0.020 / 0.013, 15 dB (200) 0.14 / 0.075 /
+# 0.060 / 0.045; 500 km/h, 24 dB (100) 0.96 / 0.84 / 0.72 / 0.64. Each costs ~1.5-2 ms on a failed
+# 24-PRB subframe (benchmarks/bench_sidelink.py), nothing on a decodable one.
+DECISION_DIRECTED_ITERATIONS = 2
 
 
 @dataclass(frozen=True)
@@ -105,6 +119,8 @@ def _band_power(grid, rows, first, n_sub, width):
 
 
 _S_RSSI_ROWS = np.array(S_RSSI_SYMBOLS)
+_DATA_ROWS = list(DATA_SYMBOLS)
+_DMRS_ROWS = list(DMRS_SYMBOLS)
 assert tuple(DMRS_SYMBOLS) == (2, 5, 8, 11)
 
 
@@ -127,6 +143,7 @@ class SidelinkReceiver:
         turbo_iterations: int = 16,
         turbo_algorithm: str = "maxlog",
         correct_frequency_offset: bool = True,
+        decision_directed_iterations: int = DECISION_DIRECTED_ITERATIONS,
     ):
         if pool.n_rb != numerology.n_rb:
             raise ValueError(f"the pool spans {pool.n_rb} RB but the carrier has {numerology.n_rb}")
@@ -135,6 +152,11 @@ class SidelinkReceiver:
         self.turbo_iterations = turbo_iterations
         self.turbo_algorithm = turbo_algorithm
         self.correct_frequency_offset = correct_frequency_offset
+        dd = decision_directed_iterations
+        if isinstance(dd, bool) or not isinstance(dd, int) or dd < 0:
+            raise ValueError(f"decision_directed_iterations must be an integer >= 0, got {dd!r}")
+        # Channel re-estimations from the decoder's decisions after a failed PSSCH CRC (0: none).
+        self.decision_directed_iterations = decision_directed_iterations
         self._demodulator = ScFdmaDemodulator(numerology)
         self._pscch_refs = np.stack([pscch_dmrs(n_cs) for n_cs in pscch.PSCCH_CYCLIC_SHIFTS])
         # Read-only like the cached PSSCH DMRS: one compiled estimation kernel serves both channels.
@@ -202,12 +224,34 @@ class SidelinkReceiver:
         if allocation is None:
             return None  # the SCI announces an allocation or MCS this pool cannot carry
         n_subchannels, fmt, first = allocation
-        h, noise_var, rsrp, error_var = estimate_data_channel(grid, first, _pssch_dmrs(n_id_x, n_ssf, fmt.n_prb),
-                                                              rotation_hint_hz)
+        dmrs = _pssch_dmrs(n_id_x, n_ssf, fmt.n_prb)
+        h, noise_var, rsrp, error_var = estimate_data_channel(grid, first, dmrs, rotation_hint_hz)
         if not _snr_db(rsrp, noise_var) > DETECTION_SNR_DB:
             return n_subchannels, None, 0.0
-        symbols, noise_var = equalize_data(grid, first, h, noise_var + error_var)
-        tb = pssch.decode(symbols, noise_var, fmt, n_id_x, n_ssf, sci.retransmission, self.turbo_iterations, self.turbo_algorithm)
+        symbols, eff_var = equalize_data(grid, first, h, noise_var + error_var)
+        decode = (self.turbo_iterations, self.turbo_algorithm)
+        tb, guess = pssch.decode_or_guess(symbols, eff_var, fmt, n_id_x, n_ssf, sci.retransmission, *decode)
+        for iteration in range(self.decision_directed_iterations if tb is None else 0):
+            # Decision-directed re-estimation, only after a failed CRC (estimate_channel_decision_directed):
+            # every sent symbol becomes a pilot. Alternately from the equaliser's own hard decisions, each
+            # symbol's channel interpolated from the others only (its own decisions agree with its own
+            # estimate, right or wrong: a symbol turned by 90 degrees decides to a turned constellation),
+            # and from the decoder's guess re-encoded as the transmitter sent it (better once the decoder
+            # is close; far from it, the recursive code spreads each wrong bit over many parity bits:
+            # measured 40 % wrong symbols re-encoded against 15 % decided). Re-equalise, decode each time.
+            from_decisions = iteration % 2 == 0
+            sent = np.empty((GUARD_SYMBOL, fmt.n_subcarriers), dtype=np.complex128)
+            sent[_DMRS_ROWS] = dmrs
+            if from_decisions:
+                sent[_DATA_ROWS] = pssch.hard_symbols(symbols, fmt)
+            else:
+                sent[_DATA_ROWS] = pssch.encode(guess, fmt, n_id_x, n_ssf, sci.retransmission)
+            h, error_var = estimate_channel_decision_directed(grid, first, sent, noise_var, rsrp,
+                                                              exclude_own=from_decisions)
+            symbols, eff_var = equalize_data(grid, first, h, noise_var + error_var)
+            tb, guess = pssch.decode_or_guess(symbols, eff_var, fmt, n_id_x, n_ssf, sci.retransmission, *decode)
+            if tb is not None:
+                break
         return n_subchannels, tb, rsrp / self.numerology.n_fft  # RSRP: noise removed, per resource element
 
     def _allocation(self, m: int, riv: int, mcs: int, transmission_format: int):
