@@ -59,6 +59,12 @@ PSCCH_DETECTION_METRIC = 2.5
 # 0.060 / 0.045; 500 km/h, 24 dB (100) 0.96 / 0.84 / 0.72 / 0.64. Each costs ~1.5-2 ms on a failed
 # 24-PRB subframe (benchmarks/bench_sidelink.py), nothing on a decodable one.
 DECISION_DIRECTED_ITERATIONS = 2
+# ... and only when the DMRS estimate's own error on some data symbol is at least this fraction of the
+# noise: the channel's change within the subframe, not noise or interference, is what limits it. A
+# collision or a weak static link (measured max(error_var) / noise_var 0.01-0.06 over EVA and flat
+# Rayleigh at 0 km/h, 0-24 dB) would pay the ~4 ms for nothing; at 280 km/h the ratio is 0.9-24 from
+# 10 dB up (0.14-0.7 at 0 dB, where nothing decodes), at 140 km/h 0.26-2.1 from 10 dB.
+DECISION_DIRECTED_MIN_ERROR_TO_NOISE = 0.25
 
 
 @dataclass(frozen=True)
@@ -231,7 +237,8 @@ class SidelinkReceiver:
         symbols, eff_var = equalize_data(grid, first, h, noise_var + error_var)
         decode = (self.turbo_iterations, self.turbo_algorithm)
         tb, guess = pssch.decode_or_guess(symbols, eff_var, fmt, n_id_x, n_ssf, sci.retransmission, *decode)
-        for iteration in range(self.decision_directed_iterations if tb is None else 0):
+        time_varying = np.max(error_var) >= DECISION_DIRECTED_MIN_ERROR_TO_NOISE * noise_var
+        for iteration in range(self.decision_directed_iterations if tb is None and time_varying else 0):
             # Decision-directed re-estimation, only after a failed CRC (estimate_channel_decision_directed):
             # every sent symbol becomes a pilot. Alternately from the equaliser's own hard decisions, each
             # symbol's channel interpolated from the others only (its own decisions agree with its own

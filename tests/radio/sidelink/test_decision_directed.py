@@ -40,9 +40,12 @@ def test_hard_symbols_rebuild_the_sent_res(mcs):
     np.testing.assert_allclose(pssch.hard_symbols(noisy, fmt), sent, atol=1e-5)
 
 
-def test_receiver_re_estimates_only_after_a_failed_crc(monkeypatch):
+def test_receiver_re_estimates_only_after_a_failed_crc_on_a_changing_channel(monkeypatch):
     tx = make_transmission(PAPER_POOL, bytes(300), 1, mcs=21, transmission_format=1)
     clean = SidelinkTransmitter(pool=PAPER_POOL).transmit([tx], 0)
+    # Two paths Doppler-shifted +1.2 and -0.9 kHz: the channel changes within the subframe.
+    t = np.arange(clean.size) / 30.72e6
+    spread = (clean * (np.exp(2j * np.pi * 1200 * t) + np.exp(-2j * np.pi * 900 * t + 0.3j)) / np.sqrt(2))
     rng = np.random.default_rng(0)
     calls = []
     original = pssch.encode
@@ -52,9 +55,14 @@ def test_receiver_re_estimates_only_after_a_failed_crc(monkeypatch):
         calls.clear()
         (good,) = rx.receive(awgn(clean, 10 ** -2.5, rng), 0).decoded
         assert good.transport_block is not None and not calls
-        (bad,) = rx.receive(awgn(clean, 10 ** -0.8, rng), 0).decoded  # 64QAM at 8 dB: the SCI decodes, the TB not
-        assert bad.transport_block is None
-        assert len(calls) == iterations // 2  # every second re-estimation re-encodes the decoder's guess
+        # 64QAM at 8 dB: the SCI decodes, the TB not. On a static channel the DMRS estimate's error is
+        # far below the noise, so re-estimating cannot help and is skipped ...
+        (static,) = rx.receive(awgn(clean, 10 ** -0.8, rng), 0).decoded
+        assert static.transport_block is None and not calls
+        # ... on a changing one it runs: every second re-estimation re-encodes the decoder's guess.
+        (changing,) = rx.receive(awgn(spread.astype(np.complex64), 10 ** -0.8, rng), 0).decoded
+        assert changing.transport_block is None
+        assert len(calls) == iterations // 2
     for wrong in (-1, 1.5, True, "2"):
         with pytest.raises(ValueError, match="decision_directed_iterations"):
             SidelinkReceiver(decision_directed_iterations=wrong)
