@@ -49,10 +49,10 @@ def main() -> None:
         duration = 1000 if n <= 8 else 300
         for traffic in (False, True):
             wall, info = run(n, traffic, duration)
-            prr = info["metrics"]["prr"]
+            prr = info["metrics"]["prr"]  # null (None) with nothing on air
             loop_rtf = info["emulator"]["real_time_factor"]
             print(f"{n:8d} {'10 ms' if traffic else 'idle':>8} {duration:7d} {wall:7.2f} {wall / (duration / 1000):6.2f} "
-                  f"{loop_rtf:8.2f} {prr:6.3f}", flush=True)
+                  f"{loop_rtf:8.2f} {'-' if prr is None else f'{prr:.3f}':>6}", flush=True)
     print("RTF: whole command, process start-up included; RTF run: from the first subframe on")
 
 
