@@ -178,3 +178,12 @@ def test_doppler_spectrum_distribution(spectrum):
         sample = fd / 2 * (np.cos(a) + np.cos(b))
         theory = np.array([np.mean(sample <= x) for x in f])
     np.testing.assert_allclose(empirical, theory, atol=0.02)
+
+
+def test_bad_receiver_or_spectrum_names_the_field():
+    with pytest.raises(ValueError, match="receiver"):
+        LinkConfig(receiver="oracle")
+    with pytest.raises(ValueError, match="doppler_spectrum"):
+        LinkConfig(channel="eva", doppler_spectrum="jakes")
+    with pytest.raises(ValueError, match="genie.*cfo_hz"):
+        LinkConfig(receiver="genie", cfo_hz=100.0)
