@@ -236,9 +236,13 @@ class SidelinkReceiver:
             return n_subchannels, None, 0.0
         symbols, eff_var = equalize_data(grid, first, h, noise_var + error_var)
         decode = (self.turbo_iterations, self.turbo_algorithm)
-        tb, guess = pssch.decode_or_guess(symbols, eff_var, fmt, n_id_x, n_ssf, sci.retransmission, *decode)
         time_varying = np.max(error_var) >= DECISION_DIRECTED_MIN_ERROR_TO_NOISE * noise_var
-        for iteration in range(self.decision_directed_iterations if tb is None and time_varying else 0):
+        iterations = self.decision_directed_iterations if time_varying else 0
+        if iterations:  # the decoder's guess is wanted: every code block is decoded even after one fails
+            tb, guess = pssch.decode_or_guess(symbols, eff_var, fmt, n_id_x, n_ssf, sci.retransmission, *decode)
+        else:
+            tb = pssch.decode(symbols, eff_var, fmt, n_id_x, n_ssf, sci.retransmission, *decode)
+        for iteration in range(iterations if tb is None else 0):
             # Decision-directed re-estimation, only after a failed CRC (estimate_channel_decision_directed):
             # every sent symbol becomes a pilot. Alternately from the equaliser's own hard decisions, each
             # symbol's channel interpolated from the others only (its own decisions agree with its own
