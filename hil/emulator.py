@@ -9,8 +9,8 @@ Two layers (ARCHITECTURE.md, "Functional core, thin shell"):
 
 Channel of one subframe (`EmulatorCore.step`)
 ---------------------------------------------
-Every transmitter i's samples are brought to its tx_power_dbm (`radio.channel.link.power_scale`: mean
-power over the part before the guard symbol; sample amplitudes in sqrt(mW); the factor is folded into
+Every transmitter i's samples are brought to its tx_power_dbm (`EmulatorCore._bounded`, from
+`radio.channel.link.mean_and_peak_mw`: mean power over the part before the guard symbol; sample amplitudes in sqrt(mW); the factor is folded into
 each link's gain rather than applied to a copy). Each ordered link i -> j (j not transmitting) then
 reads like a GNU Radio flowgraph:
 

@@ -204,7 +204,7 @@ def compute_status_metrics(scenario, run_dir: Path) -> dict | None:
         out["followers"][str(follower)] = {
             "status_packets_per_s": sent.get("status", 0) / seconds if seconds else math.nan,
             "all_packets_per_s": use["transmissions_per_s"],
-            "messages_per_s": sum(sent.values()) / seconds if seconds else math.nan,
+            "messages_per_s": use["messages_per_s"],
             "sent": sent,
             "error_mean": float(error.mean()) if error.size else math.nan,
             "error_p95": float(np.percentile(error, 95)) if error.size else math.nan,
