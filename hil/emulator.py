@@ -16,22 +16,13 @@ reads like a GNU Radio flowgraph:
 
     gain (path loss + shadowing) -> fading -> propagation delay -> CFO -> sum over i -> + noise
 
-- Path loss: the scenario's model (`radio.channel.pathloss`) of the 3-D distance (`loss_db`), or of
-  the street legs between the two positions for the Manhattan NLOS model (`loss_between_db`).
-- Shadowing (if channel.shadowing): one `ShadowingField` with the model's sigma and decorrelation
-  distance, seeded with run.seed, reciprocal ((i, j) and (j, i) share it), advanced in the subframes
-  where the link is evaluated (the AR(1) update is exact for any split of the distance travelled).
-- Fading (if channel.fading != "none"): one `FadingChannel` per ordered link, created the first time
-  the link is evaluated, seeded from SeedSequence((run.seed, FADING_STREAM, id_i, id_j)).
-  rayleigh = flat Rayleigh, rician = flat Rician with channel.k_factor_db (LOS Doppler +f_d),
-  epa/eva/etu = the TS 36.101 B.2 Rayleigh tapped delay lines. The maximum Doppler is
-  f_d = |v_i - v_j| f_c / c from the velocities at the start of the run (the first `step`'s
-  `velocities`, else the scenario's velocity_mps), fixed for the run: a simplification (a platoon
-  driving at one speed has f_d = 0, a static random channel; Clarke's spectrum, not the double-mobility
-  V2V one).
-- Propagation delay (if channel.propagation_delay): |p_i - p_j| / c in fractional samples (integer
-  shift plus windowed sinc, `radio.channel.link`).
-- CFO (if channel.cfo): f = (ppm_i - ppm_j) 1e-6 f_c (`cfo_hz`), phase a function of the absolute
+- Path loss, shadowing, fading, propagation delay, CFO and half duplex are the scene's
+  (`radio.channel.scene.ChannelScene`, built from `Scenario.channel_spec()`), the same code the system
+  level uses: path loss of the scenario's model, reciprocal Gudmundson shadowing seeded with run.seed,
+  one `FadingChannel` per ordered link (rayleigh, rician with channel.k_factor_db, or the TS 36.101 B.2
+  epa/eva/etu; f_d from the velocities at the start of the run, fixed for the run, Clarke's or the
+  V2V spectrum), the delay |p_i - p_j| / c in fractional samples (integer shift plus windowed sinc,
+  `radio.channel.link`), and f = (ppm_i - ppm_j) 1e-6 f_c, its phase a function of the absolute
   sample index subframe * n_subframe + n, so it runs on continuously across subframes.
 - Delay, CFO, gain and the sum are one pass per link: a `LinkPath` per ordered link (it keeps the
   delay history, and grows it when a link's delay outgrows it), equal to DelayLine then apply_cfo.
@@ -152,20 +143,15 @@ from pathlib import Path
 import numpy as np
 
 from hil.scenario import Scenario, ScenarioError, VehicleConfig, load
-from radio.channel.fading import FadingChannel, doppler_hz
 from radio.channel.link import (
     FILTER_SAFE_AMPLITUDE,
     PEAK_MARGIN_DB,
     LinkPath,
     amplitude_gain,
-    cfo_hz,
     dbm_to_mw,
     mean_and_peak_mw,
-    noise_power_dbm,
-    SPEED_OF_LIGHT_MPS,
 )
-from radio.channel.pathloss import get_path_loss_model
-from radio.channel.shadowing import ShadowingField
+from radio.channel.scene import SKIP_BELOW_NOISE_DB, ChannelScene
 from radio.iq.frontend import routing_id, say, spin_until_readable
 from radio.iq.native import max_message_bytes
 from radio.iq.rejections import RejectionLog
@@ -200,7 +186,6 @@ EXIT_BIND_FAILED = 5
 EXIT_INTERRUPTED = 130
 EXIT_TERMINATED = 143
 
-SKIP_BELOW_NOISE_DB = 30.0
 STARTUP_TIMEOUT_S = 120.0
 CLOSE_LINGER_MS = 5000
 OCCUPANCY_FLUSH_ROWS = 100
@@ -208,8 +193,7 @@ OCCUPANCY_FLUSH_ROWS = 100
 MIN_TX_POWER_DBM = -100.0
 MAX_TX_POWER_DBM = 60.0
 # SeedSequence stream tags: keep the noise and fading draws of one seed apart.
-NOISE_STREAM = 0x4E4F495345
-FADING_STREAM = 0x46414445
+NOISE_STREAM = 0x4E4F495345  # a SeedSequence tag apart from radio.channel.scene.FADING_STREAM
 NOISE_BANK_SAMPLES = 1 << 22  # 32 MB of complex64 noise, drawn once per run
 # Slice of a blocking wait, so a stop request is seen within it.
 _POLL_SLICE_S = 0.05
@@ -240,7 +224,8 @@ class Reception:
 
 
 class EmulatorCore:
-    """Per-link channel (path loss, shadowing, fading, delay, CFO), superposition and noise of one subframe.
+    """The channel of one subframe on IQ samples: the scene's links (radio.channel.scene: path loss,
+    shadowing, fading, delay, CFO, half duplex), superposition and noise.
 
     Built once per run from a Scenario; `step` is called once per subframe, in increasing subframe
     order (the shadowing, fading and delay states run on). See the module docstring for the model.
@@ -252,31 +237,20 @@ class EmulatorCore:
         if scenario.run.seed < 0:
             raise ScenarioError(f"run.seed: must be >= 0 for the emulator's seeded channel, got {scenario.run.seed}")
         self.scenario = scenario
+        self.scene = ChannelScene(scenario.channel_spec())
         self.numerology = numerology_for_bandwidth(scenario.radio.bandwidth_mhz)
         self.n_samples = self.numerology.samples_per_subframe
         self.sample_rate_hz = self.numerology.sample_rate_hz
-        self.carrier_hz = float(scenario.radio.carrier_hz)
+        self.carrier_hz = self.scene.carrier_hz
         self.seed = int(scenario.run.seed)
-        self.ids = tuple(v.id for v in scenario.vehicles)
-        self.index = {node: i for i, node in enumerate(self.ids)}
-        self.noise_power_dbm = noise_power_dbm(self.sample_rate_hz, scenario.radio.noise_figure_db)
+        self.ids = self.scene.ids
+        self.index = self.scene.index
+        self.noise_power_dbm = self.scene.noise_power_dbm
         # The two answers without samples are the same every subframe (Reception is frozen).
         self._idle = Reception(None, idle=True, half_duplex=False, noise_power_dbm=self.noise_power_dbm)
         self._half_duplex = Reception(None, idle=False, half_duplex=True, noise_power_dbm=self.noise_power_dbm)
-        self._noise_mw = float(dbm_to_mw(self.noise_power_dbm))
-        self._skip_mw = self._noise_mw * 10.0 ** (-SKIP_BELOW_NOISE_DB / 10.0)
-        self._noise_scale = np.float32(math.sqrt(self._noise_mw / 2.0))
+        self._noise_scale = np.float32(math.sqrt(self.scene.noise_mw / 2.0))
         self._noise_bank: np.ndarray | None = None  # drawn by prepare(), or on first use
-        ch = scenario.channel
-        self.path_loss = get_path_loss_model(ch.path_loss)
-        self.shadowing = (
-            ShadowingField(self.path_loss.shadowing_std_db, self.path_loss.decorrelation_m, self.seed)
-            if ch.shadowing and self.path_loss.shadowing_std_db > 0 else None
-        )
-        self._ppm = np.array([v.cfo_ppm for v in scenario.vehicles], float)
-        self._start_velocities: np.ndarray | None = None
-        self._fading: dict[tuple[int, int], FadingChannel] = {}
-        self._paths: dict[tuple[int, int], LinkPath] = {}
         self.last_active_links = 0
         self.last_transmitters = 0
         # What a transmitter may put on air: no sample above the scenario's power + PEAK_MARGIN_DB.
@@ -284,18 +258,6 @@ class EmulatorCore:
         self.last_rejected: list[tuple[int, str, str]] = []  # (node, reason, why) muted in the last step
 
     # -- input checks -------------------------------------------------------------------------------
-    def _check_array(self, value, what: str) -> np.ndarray:
-        try:
-            arr = np.asarray(value, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"{what} must be an (N, 3) array of numbers") from None
-        n = len(self.ids)
-        if arr.shape != (n, 3):
-            raise ValueError(f"{what} must have shape ({n}, 3) (scenario vehicle order), got {arr.shape}")
-        if not np.all(np.isfinite(arr)):
-            raise ValueError(f"{what} must be finite")
-        return arr
-
     def _on_air(self, transmissions) -> list[tuple[int, np.ndarray | None, float, float]]:
         """(vehicle index, samples or None if all zero, tx power, amplitude scale to that power) per transmitter, scenario order."""
         if not isinstance(transmissions, dict):
@@ -360,11 +322,7 @@ class EmulatorCore:
         silence = np.zeros(self.n_samples, np.complex64)
         LinkPath(1.0, self.sample_rate_hz).add_to(silence.copy(), silence, 1.5, 0, 1.0)
         mean_and_peak_mw(silence + 1, self.numerology)
-        if self.shadowing is not None:
-            ShadowingField(1.0, 10.0, 0).update(np.zeros((2, 3)), np.array([[0, 1]]))
-        if self.scenario.channel.fading != "none":
-            FadingChannel("EPA", 10.0, self.sample_rate_hz, np.random.SeedSequence(0)).apply(silence, 0)
-            FadingChannel("flat", 10.0, self.sample_rate_hz, np.random.SeedSequence(0)).apply(silence, 0)
+        self.scene.prepare()
 
     def _noise(self, node: int, subframe: int) -> np.ndarray:
         """This receiver's noise for this subframe: a window of the bank, scaled (see module docstring)."""
@@ -377,34 +335,6 @@ class EmulatorCore:
         if symmetry & 4:
             np.conjugate(acc, out=acc)
         return acc
-
-    # -- per-link state -----------------------------------------------------------------------------
-    def _fading_channel(self, i: int, j: int) -> FadingChannel:
-        ch = self._fading.get((i, j))
-        if ch is None:
-            name = self.scenario.channel.fading
-            v = self._start_velocities
-            fd = doppler_hz(float(np.linalg.norm(v[i] - v[j])), self.carrier_hz)
-            spectrum = {}
-            if self.scenario.channel.doppler_spectrum == "v2v":  # both ends move: f1 + f2 from their own speeds
-                slow, fast = sorted(float(np.linalg.norm(v[n])) for n in (i, j))
-                fd = doppler_hz(slow + fast, self.carrier_hz)
-                spectrum = {"doppler_spectrum": "v2v", "v2v_speed_ratio": slow / fast if fast else 1.0}
-            rng = np.random.SeedSequence((self.seed, FADING_STREAM, self.ids[i], self.ids[j]))
-            if name in ("rayleigh", "rician"):
-                k = self.scenario.channel.k_factor_db if name == "rician" else None
-                ch = FadingChannel("flat", fd, self.sample_rate_hz, rng, k_factor_db=k, **spectrum)
-            else:
-                ch = FadingChannel(name.upper(), fd, self.sample_rate_hz, rng, **spectrum)
-            self._fading[(i, j)] = ch
-        return ch
-
-    def _link_path(self, i: int, j: int) -> LinkPath:
-        path = self._paths.get((i, j))
-        if path is None:
-            f = cfo_hz(self._ppm[i], self._ppm[j], self.carrier_hz) if self.scenario.channel.cfo else 0.0
-            path = self._paths[(i, j)] = LinkPath(f, self.sample_rate_hz)
-        return path
 
     # -- one subframe -------------------------------------------------------------------------------
     def step(self, subframe: int, transmissions: dict, positions, velocities=None) -> dict[int, Reception]:
@@ -425,44 +355,23 @@ class EmulatorCore:
         if isinstance(subframe, bool) or not isinstance(subframe, (int, np.integer)) or subframe < 0:
             raise ValueError(f"subframe must be an integer >= 0, got {subframe!r}")
         subframe = int(subframe)
-        pos = self._check_array(positions, "positions")
-        if self._start_velocities is None:
-            if velocities is not None:
-                self._start_velocities = self._check_array(velocities, "velocities")
-            else:
-                self._start_velocities = np.array([v.velocity_mps for v in self.scenario.vehicles], float)
+        scene = self.scene
+        pos = scene.check_positions(positions)
+        scene.observe_velocities(velocities)
         self.last_rejected = []
         on_air = self._on_air(transmissions)
         self.last_transmitters = len(on_air)
         self.last_active_links = 0
-        n = len(self.ids)
-        transmitting = {t[0] for t in on_air}
-        receivers = [j for j in range(n) if j not in transmitting]
+        transmitting = [t[0] for t in on_air]
+        receivers = scene.receivers(transmitting)
         radiating = [t for t in on_air if t[1] is not None]
-        if not radiating or not receivers:
+        if not radiating or not receivers.size:
             return self._answers(subframe, transmitting, receivers)
-
-        tx = np.array([t[0] for t in radiating])
-        rx = np.array(receivers)
-        at_tx, at_rx = pos[tx][:, None, :], pos[rx][None, :, :]
-        distance = np.linalg.norm(at_tx - at_rx, axis=-1)  # (T, R) m
-        if self.path_loss.needs_geometry:  # the Manhattan model takes the street legs, not the distance
-            loss_db = np.asarray(self.path_loss.loss_between_db(at_tx, at_rx, self.carrier_hz))
-        else:
-            loss_db = np.asarray(self.path_loss.loss_db(distance, self.carrier_hz))
-        if self.shadowing is not None:
-            pairs = np.column_stack((np.repeat(tx, rx.size), np.tile(rx, tx.size)))  # (T*R, 2), row-major
-            loss_db = loss_db + self.shadowing.update(pos, pairs).reshape(loss_db.shape)
-        power_mw = dbm_to_mw(np.array([t[2] for t in radiating])[:, None] - loss_db)  # (T, R) mean received
+        budget = scene.budget(pos, [t[0] for t in radiating], receivers, [t[2] for t in radiating])
         # Per link (T, R): amplitude from the samples' own level to the received level, and delay in samples.
-        gain = np.array([t[3] for t in radiating])[:, None] * amplitude_gain(-loss_db)
-        ch = self.scenario.channel
-        if ch.propagation_delay:  # d / c in samples (propagation_delay_samples, without its checks: pos is checked)
-            delay = distance * (self.sample_rate_hz / SPEED_OF_LIGHT_MPS)
-        else:
-            delay = np.zeros(gain.shape)
-
-        return self._answers(subframe, transmitting, receivers, (radiating, power_mw, gain, delay))
+        gain = np.array([t[3] for t in radiating])[:, None] * amplitude_gain(-budget.loss_db)
+        delay = scene.delay_samples(budget.distance_m)
+        return self._answers(subframe, transmitting, receivers, (radiating, budget.power_mw, gain, delay))
 
     def _answers(self, subframe, transmitting, receivers, links=None):
         """The generator behind `receptions`: half duplex first, then each receiver (all idle if links is None)."""
@@ -473,21 +382,20 @@ class EmulatorCore:
                 yield self.ids[j], self._idle
             return
         radiating, power_mw, gain, delay = links
-        ch = self.scenario.channel
+        scene = self.scene
         start = subframe * self.n_samples
         for c, j in enumerate(receivers):
-            order = np.argsort(power_mw[:, c], kind="stable")
-            skipped = np.cumsum(power_mw[order, c]) <= self._skip_mw
-            keep = np.sort(order[~skipped])  # scenario order: a fixed summation order
+            keep = scene.audible(power_mw[:, c])  # scenario order: a fixed summation order
             if keep.size == 0:
                 yield self.ids[j], self._idle
                 continue
             acc = self._noise(self.ids[j], subframe)
             for t in keep:
                 i, x = radiating[t][0], radiating[t][1]
-                if ch.fading != "none":
-                    x = self._fading_channel(i, j).apply(x, start)
-                self._link_path(i, j).add_to(acc, x, float(delay[t, c]), start, float(gain[t, c]))
+                fading = scene.fading(i, j)
+                if fading is not None:
+                    x = fading.apply(x, start)
+                scene.link_path(i, j).add_to(acc, x, float(delay[t, c]), start, float(gain[t, c]))
             self.last_active_links += keep.size
             heard = tuple(self.ids[radiating[t][0]] for t in keep)
             yield self.ids[j], Reception(acc, idle=False, half_duplex=False,

@@ -106,9 +106,11 @@ class ChannelConfig:
         from radio.channel.pathloss import PATH_LOSS_MODELS
 
         _require(self.path_loss in PATH_LOSS_MODELS, f"{at}.path_loss", f"must be one of {sorted(PATH_LOSS_MODELS)}")
-        fadings = ("none", "rayleigh", "rician", "epa", "eva", "etu")
+        from radio.channel.fading import DOPPLER_SPECTRA, FADING_MODELS
+
+        fadings = ("none", *FADING_MODELS)
         _require(self.fading in fadings, f"{at}.fading", f"must be one of {fadings}")
-        _require(self.doppler_spectrum in ("clarke", "v2v"), f"{at}.doppler_spectrum", "must be clarke or v2v")
+        _require(self.doppler_spectrum in DOPPLER_SPECTRA, f"{at}.doppler_spectrum", f"must be one of {DOPPLER_SPECTRA}")
 
 
 @dataclass(frozen=True)
@@ -335,6 +337,20 @@ class Scenario:
         """The application's platoon (leader first), or None if its leader leads none."""
         leader = self.app.leader if self.app.leader >= 0 else (self.platoons[0].vehicles[0] if self.platoons else -1)
         return next((p.vehicles for p in self.platoons if p.vehicles[0] == leader), None)
+
+    def channel_spec(self):
+        """The radio.channel.scene ChannelSpec of this scenario (nodes in scenario order)."""
+        from radio.channel.scene import ChannelSpec
+        from radio.numerology import numerology_for_bandwidth
+
+        ch = self.channel
+        return ChannelSpec(
+            node_ids=tuple(v.id for v in self.vehicles), seed=self.run.seed, carrier_hz=self.radio.carrier_hz,
+            sample_rate_hz=numerology_for_bandwidth(self.radio.bandwidth_mhz).sample_rate_hz,
+            noise_figure_db=self.radio.noise_figure_db, path_loss=ch.path_loss, shadowing=ch.shadowing,
+            fading=ch.fading, doppler_spectrum=ch.doppler_spectrum, k_factor_db=ch.k_factor_db,
+            propagation_delay=ch.propagation_delay, cfo=ch.cfo, cfo_ppm=tuple(v.cfo_ppm for v in self.vehicles),
+            velocities_mps=tuple(v.velocity_mps for v in self.vehicles))
 
     def world_spec(self):
         """The sumo_bridge WorldSpec of this scenario (vehicles in scenario order)."""

@@ -20,7 +20,7 @@ from functools import cache
 import numpy as np
 
 from radio import modulation
-from radio.channel.fading import DOPPLER_SPECTRA, PROFILES, FadingChannel, doppler_hz
+from radio.channel.fading import DOPPLER_SPECTRA, FADING_MODELS, FadingChannel, doppler_hz, fading_channel
 from radio.channel.noise import awgn
 from radio.numerology import NUMEROLOGY_20MHZ, SUBCARRIERS_PER_RB
 from radio.sidelink.pool import PAPER_POOL, SubchannelConfig
@@ -28,7 +28,7 @@ from radio.sidelink.receiver import DECISION_DIRECTED_ITERATIONS
 
 EXPERIMENTS = ("uncoded", "tbcc", "turbo", "pscch", "pssch")
 RECEIVERS = ("estimated", "genie")
-CHANNELS = ("awgn", "rayleigh", "rician", *sorted(p.lower() for p in PROFILES if p != "flat"))
+CHANNELS = ("awgn", *FADING_MODELS)
 CARRIER_HZ = 5.9e9
 # Consecutive frames of one batch are this far apart, like a periodic status message (fading decorrelates).
 FRAME_SPACING_MS = 10
@@ -219,10 +219,8 @@ def _chain(config: LinkConfig):
 def _iq_channel(config: LinkConfig, rng: np.random.Generator):
     if config.channel == "awgn":
         return None
-    profile = "flat" if config.channel in ("rayleigh", "rician") else config.channel
-    k_factor = config.k_factor_db if config.channel == "rician" else None
-    return FadingChannel(profile, doppler_hz(config.speed_mps, CARRIER_HZ), NUMEROLOGY_20MHZ.sample_rate_hz,
-                         rng, k_factor_db=k_factor, doppler_spectrum=config.doppler_spectrum)
+    return fading_channel(config.channel, doppler_hz(config.speed_mps, CARRIER_HZ), NUMEROLOGY_20MHZ.sample_rate_hz,
+                          rng, config.k_factor_db, doppler_spectrum=config.doppler_spectrum)
 
 
 # Points per FFT window at which the genie averages the channel (midpoint rule: the window's mean

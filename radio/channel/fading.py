@@ -59,8 +59,8 @@ from radio.channel._checks import real
 from radio.channel.noise import _as_rng
 from radio.channel.profiles import PROFILES, TapProfile, get_profile
 
-__all__ = ["SPEED_OF_LIGHT_MPS", "PROFILES", "DOPPLER_SPECTRA", "TapProfile", "FadingChannel", "doppler_hz",
-           "default_update_interval"]
+__all__ = ["SPEED_OF_LIGHT_MPS", "PROFILES", "DOPPLER_SPECTRA", "FADING_MODELS", "TapProfile", "FadingChannel",
+           "doppler_hz", "default_update_interval", "fading_channel"]
 
 SPEED_OF_LIGHT_MPS = 299_792_458.0
 # Clarke/Jakes (one end moving) and Akki & Haber's mobile-to-mobile spectrum (both ends moving).
@@ -399,3 +399,21 @@ class FadingChannel:
         self._history = buf[n:].copy()
         self._next_sample = start + n
         return out
+
+
+# The small-scale fading a scenario or a link experiment names: flat Rayleigh, flat Rician (LOS term with
+# its K factor) and the TS 36.101 Annex B.2 tapped delay lines, each on FadingChannel.
+FADING_MODELS = ("rayleigh", "rician", "epa", "eva", "etu")
+
+
+def fading_channel(name: str, doppler_hz: float, sample_rate_hz: float, rng, k_factor_db: float = 10.0,
+                   **spectrum) -> FadingChannel:
+    """The FadingChannel of a FADING_MODELS name (k_factor_db applies to "rician" only); `spectrum` passes
+    doppler_spectrum / v2v_speed_ratio through. One mapping for the emulator, the system level and
+    `hil link`."""
+    if name not in FADING_MODELS:
+        raise ValueError(f"fading must be one of {FADING_MODELS}, got {name!r}")
+    if name in ("rayleigh", "rician"):
+        return FadingChannel("flat", doppler_hz, sample_rate_hz, rng,
+                             k_factor_db=k_factor_db if name == "rician" else None, **spectrum)
+    return FadingChannel(name.upper(), doppler_hz, sample_rate_hz, rng, **spectrum)

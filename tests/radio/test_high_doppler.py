@@ -201,10 +201,9 @@ def test_scenario_v2v_spectrum_reaches_the_emulators_fading():
     sc = scenario_mod.load(Path(__file__).parents[2] / "scenarios" / "highway_platoon.toml",
                            ["channel.doppler_spectrum=\"v2v\""])
     core = EmulatorCore(sc)
-    core._start_velocities = np.array([v.velocity_mps for v in sc.vehicles], float)
-    ch = core._fading_channel(0, 1)
+    ch = core.scene.fading(0, 1)
     assert ch.doppler_spectrum == "v2v"
-    speeds = sorted(float(np.linalg.norm(core._start_velocities[n])) for n in (0, 1))
+    speeds = sorted(float(np.linalg.norm(v.velocity_mps)) for v in sc.vehicles[:2])
     assert ch.doppler_hz == pytest.approx(doppler_hz(sum(speeds)))
     with pytest.raises(ValueError, match="doppler_spectrum"):
         scenario_mod.load(Path(__file__).parents[2] / "scenarios" / "highway_platoon.toml",

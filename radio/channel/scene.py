@@ -1,0 +1,206 @@
+"""The radio scene: who hears whom, and through what, in one subframe. One piece of code for both levels
+of detail (ARCHITECTURE.md, "Two levels of detail, one vehicle"): the channel emulator applies it to IQ
+samples (hil/emulator.py), the system level to powers per resource block (hil/system.py).
+
+A `ChannelSpec` is the plain description (node ids, oscillators, starting velocities, the models); a
+`ChannelScene` keeps the state that runs on from subframe to subframe (shadowing, one fading process
+and one delay/CFO path per ordered link) and computes, per subframe:
+
+- half duplex: a node that transmits receives nothing (`receivers`);
+- the large scale of every (transmitter, receiver) pair (`budget`): 3-D distance, path loss of the
+  spec's model (`radio.channel.pathloss`: the distance, or the street legs for the Manhattan NLOS
+  model) plus shadowing (one reciprocal `ShadowingField` seeded with the spec's seed, advanced in the
+  subframes where the link is evaluated), and the mean received power at each transmitter's power;
+- which links a receiver hears at all (`audible`): from the weakest up, links are left out while their
+  summed power stays SKIP_BELOW_NOISE_DB = 30 dB below the noise floor (at most 0.004 dB of noise);
+- small-scale fading per ordered link (`fading`, if the spec's fading is not "none"): a
+  `FadingChannel` of the FADING_MODELS name, created the first time the link is evaluated, seeded from
+  SeedSequence((seed, FADING_STREAM, id_i, id_j)), with f_d = |v_i - v_j| f_c / c from the velocities
+  of the first `observe_velocities` call (or the spec's), fixed for the run: a simplification. With the "v2v"
+  spectrum, f_d = (|v_i| + |v_j|) f_c / c with the slower end's share (Akki & Haber);
+- propagation delay in samples (d / c) and CFO ((ppm_i - ppm_j) 1e-6 f_c) per ordered link
+  (`delay_samples`, `link_path`: a `radio.channel.link.LinkPath` for IQ);
+- thermal noise: kTB over the sample rate plus the noise figure (`noise_power_dbm`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from radio.channel.fading import DOPPLER_SPECTRA, FADING_MODELS, FadingChannel, doppler_hz, fading_channel
+from radio.channel.link import SPEED_OF_LIGHT_MPS, LinkPath, cfo_hz, dbm_to_mw, noise_power_dbm
+from radio.channel.pathloss import get_path_loss_model
+from radio.channel.shadowing import ShadowingField
+
+__all__ = ["ChannelSpec", "ChannelScene", "LinkBudget", "FADING_STREAM", "SKIP_BELOW_NOISE_DB"]
+
+SKIP_BELOW_NOISE_DB = 30.0
+FADING_STREAM = 0x46414445  # SeedSequence stream tag: keeps the fading draws apart from others of one seed
+
+
+@dataclass(frozen=True)
+class ChannelSpec:
+    """What the scene is made of. Node order is the order of every positions / velocities row."""
+
+    node_ids: tuple[int, ...]
+    seed: int
+    carrier_hz: float = 5.9e9
+    sample_rate_hz: float = 30.72e6
+    noise_figure_db: float = 9.0
+    path_loss: str = "tr36885_highway"
+    shadowing: bool = True
+    fading: str = "none"  # "none" or one of FADING_MODELS
+    doppler_spectrum: str = "clarke"
+    k_factor_db: float = 10.0  # rician only
+    propagation_delay: bool = True
+    cfo: bool = True
+    cfo_ppm: tuple[float, ...] = ()  # per node; () = all 0
+    velocities_mps: tuple[tuple[float, float, float], ...] = ()  # starting velocities; () = all at rest
+
+    def __post_init__(self) -> None:
+        n = len(self.node_ids)
+        if len(set(self.node_ids)) != n:
+            raise ValueError(f"node_ids must be distinct, got {self.node_ids}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+        if self.fading != "none" and self.fading not in FADING_MODELS:
+            raise ValueError(f"fading must be 'none' or one of {FADING_MODELS}, got {self.fading!r}")
+        if self.doppler_spectrum not in DOPPLER_SPECTRA:
+            raise ValueError(f"doppler_spectrum must be one of {DOPPLER_SPECTRA}, got {self.doppler_spectrum!r}")
+        for name in ("cfo_ppm", "velocities_mps"):
+            if getattr(self, name) and len(getattr(self, name)) != n:
+                raise ValueError(f"{name} must have one entry per node ({n}), got {len(getattr(self, name))}")
+
+
+@dataclass(frozen=True)
+class LinkBudget:
+    """The large scale of one subframe's links: rows are transmitters `tx`, columns receivers `rx` (node indices)."""
+
+    tx: np.ndarray  # (T,)
+    rx: np.ndarray  # (R,)
+    distance_m: np.ndarray  # (T, R)
+    loss_db: np.ndarray  # (T, R): path loss + shadowing
+    power_mw: np.ndarray  # (T, R): mean received power at the transmitters' powers
+
+
+class ChannelScene:
+    """The per-link channel state of one run (see the module docstring); deterministic for the spec's seed."""
+
+    def __init__(self, spec: ChannelSpec):
+        if not isinstance(spec, ChannelSpec):
+            raise ValueError(f"spec must be a ChannelSpec, got {type(spec).__name__}")
+        self.spec = spec
+        self.ids = tuple(spec.node_ids)
+        self.index = {node: i for i, node in enumerate(self.ids)}
+        self.carrier_hz = float(spec.carrier_hz)
+        self.sample_rate_hz = float(spec.sample_rate_hz)
+        self.noise_power_dbm = noise_power_dbm(self.sample_rate_hz, spec.noise_figure_db)
+        self.noise_mw = float(dbm_to_mw(self.noise_power_dbm))
+        self._skip_mw = self.noise_mw * 10.0 ** (-SKIP_BELOW_NOISE_DB / 10.0)
+        self.path_loss = get_path_loss_model(spec.path_loss)
+        self.shadowing = (
+            ShadowingField(self.path_loss.shadowing_std_db, self.path_loss.decorrelation_m, spec.seed)
+            if spec.shadowing and self.path_loss.shadowing_std_db > 0 else None
+        )
+        n = len(self.ids)
+        self._ppm = np.array(spec.cfo_ppm, float) if spec.cfo_ppm else np.zeros(n)
+        self._default_velocities = (np.array(spec.velocities_mps, float).reshape(n, 3) if spec.velocities_mps
+                                    else np.zeros((n, 3)))
+        self.start_velocities: np.ndarray | None = None  # fixed by the first budget() call
+        self._fading: dict[tuple[int, int], FadingChannel] = {}
+        self._paths: dict[tuple[int, int], LinkPath] = {}
+
+    def check_positions(self, value, what: str = "positions") -> np.ndarray:
+        """value as a finite (N, 3) float array in node order, or ValueError naming `what`."""
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"{what} must be an (N, 3) array of numbers") from None
+        n = len(self.ids)
+        if arr.shape != (n, 3):
+            raise ValueError(f"{what} must have shape ({n}, 3) (node order), got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{what} must be finite")
+        return arr
+
+    def receivers(self, transmitting) -> np.ndarray:
+        """Half duplex: the node indices that can receive, i.e. all but the transmitting ones."""
+        mask = np.ones(len(self.ids), bool)
+        mask[list(transmitting)] = False
+        return np.flatnonzero(mask)
+
+    def observe_velocities(self, velocities=None) -> None:
+        """Call every subframe: the first call's velocities (N, 3) (or, if None, the spec's) fix the
+        fading Doppler of every link for the run."""
+        if self.start_velocities is None:
+            self.start_velocities = (self.check_positions(velocities, "velocities") if velocities is not None
+                                     else self._default_velocities)
+
+    def budget(self, positions, tx, rx, tx_power_dbm) -> LinkBudget:
+        """Path loss + shadowing and mean received power of every (tx, rx) pair of this subframe.
+
+        positions: (N, 3) checked node positions (m); tx, rx: node index arrays; tx_power_dbm: (T,)."""
+        tx = np.asarray(tx, dtype=np.int64)
+        rx = np.asarray(rx, dtype=np.int64)
+        at_tx, at_rx = positions[tx][:, None, :], positions[rx][None, :, :]
+        distance = np.linalg.norm(at_tx - at_rx, axis=-1)
+        if self.path_loss.needs_geometry:  # the Manhattan model takes the street legs, not the distance
+            loss_db = np.asarray(self.path_loss.loss_between_db(at_tx, at_rx, self.carrier_hz))
+        else:
+            loss_db = np.asarray(self.path_loss.loss_db(distance, self.carrier_hz))
+        if self.shadowing is not None:
+            pairs = np.column_stack((np.repeat(tx, rx.size), np.tile(rx, tx.size)))  # (T*R, 2), row-major
+            loss_db = loss_db + self.shadowing.update(positions, pairs).reshape(loss_db.shape)
+        power_mw = dbm_to_mw(np.asarray(tx_power_dbm, float)[:, None] - loss_db)
+        return LinkBudget(tx, rx, distance, loss_db, power_mw)
+
+    def audible(self, power_mw: np.ndarray) -> np.ndarray:
+        """Rows of one receiver's column of received powers that it hears, in row order: from the weakest
+        up, links are left out while their sum stays SKIP_BELOW_NOISE_DB below the noise."""
+        order = np.argsort(power_mw, kind="stable")
+        skipped = np.cumsum(power_mw[order]) <= self._skip_mw
+        return np.sort(order[~skipped])
+
+    def delay_samples(self, distance_m: np.ndarray) -> np.ndarray:
+        """Propagation delay d / c in samples (zeros without propagation_delay)."""
+        if not self.spec.propagation_delay:
+            return np.zeros(np.shape(distance_m))
+        return distance_m * (self.sample_rate_hz / SPEED_OF_LIGHT_MPS)
+
+    def fading(self, i: int, j: int) -> FadingChannel | None:
+        """The small-scale fading of the ordered link i -> j (node indices), None without fading."""
+        spec = self.spec
+        if spec.fading == "none":
+            return None
+        ch = self._fading.get((i, j))
+        if ch is None:
+            self.observe_velocities()
+            v = self.start_velocities
+            fd = doppler_hz(float(np.linalg.norm(v[i] - v[j])), self.carrier_hz)
+            spectrum = {}
+            if spec.doppler_spectrum == "v2v":  # both ends move: f1 + f2 from their own speeds
+                slow, fast = sorted(float(np.linalg.norm(v[n])) for n in (i, j))
+                fd = doppler_hz(slow + fast, self.carrier_hz)
+                spectrum = {"doppler_spectrum": "v2v", "v2v_speed_ratio": slow / fast if fast else 1.0}
+            rng = np.random.SeedSequence((spec.seed, FADING_STREAM, self.ids[i], self.ids[j]))
+            ch = self._fading[(i, j)] = fading_channel(spec.fading, fd, self.sample_rate_hz, rng,
+                                                       spec.k_factor_db, **spectrum)
+        return ch
+
+    def link_path(self, i: int, j: int) -> LinkPath:
+        """Delay, CFO and gain of the ordered link i -> j in one pass over IQ (radio.channel.link.LinkPath)."""
+        path = self._paths.get((i, j))
+        if path is None:
+            f = cfo_hz(self._ppm[i], self._ppm[j], self.carrier_hz) if self.spec.cfo else 0.0
+            path = self._paths[(i, j)] = LinkPath(f, self.sample_rate_hz)
+        return path
+
+    def prepare(self) -> None:
+        """Load the compiled kernels of the shadowing and fading now, not in the first subframe anyone hears."""
+        if self.shadowing is not None:
+            ShadowingField(1.0, 10.0, 0).update(np.zeros((2, 3)), np.array([[0, 1]]))
+        if self.spec.fading != "none":
+            silence = np.zeros(64, np.complex64)
+            for name in ("epa", "rayleigh"):
+                fading_channel(name, 10.0, self.sample_rate_hz, np.random.SeedSequence(0)).apply(silence, 0)
