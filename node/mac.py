@@ -42,7 +42,7 @@ Simplifications:
   or skipped by the caller) is not treated as unmonitored, it just gives no SCI and no S-RSSI
   sample; a candidate with no S-RSSI sample at all (the first 100 ms) gets the lowest E of the
   others, so it ranks with the best known, ties at random (the vehicle reports every subframe it did
-  not transmit in, idle ones at the receiver's noise floor, node.process.VehicleRadio.hear);
+  not transmit in, idle ones at the receiver's noise floor, node.stack.VehicleStack.hear);
 - if raising Th cannot free 20 % (half duplex alone excludes too much) S_B is what is left, and if
   nothing is left every candidate; ties in E are broken at random;
 - a newer packet replaces one still waiting (status updates: only the newest is worth sending);

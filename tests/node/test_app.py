@@ -104,13 +104,13 @@ def test_a_follower_obeys_only_its_own_leader_within_its_limits():
     assert follower.accel_mps2 == 4.0
 
 
-def follower_radio(vehicle=2):
+def follower_stack(vehicle=2):
     from pathlib import Path
 
     from hil.scenario import load
-    from node.process import VehicleRadio
+    from node.stack import VehicleStack
 
-    return VehicleRadio(load(Path(__file__).resolve().parents[2] / "scenarios" / "hil3.toml").node_config(vehicle))
+    return VehicleStack(load(Path(__file__).resolve().parents[2] / "scenarios" / "hil3.toml").node_config(vehicle))
 
 
 def platoon_state(k):
@@ -177,14 +177,14 @@ def test_no_transport_block_crashes_a_vehicle_and_no_command_leaves_the_limits(v
     from pathlib import Path
 
     from hil.scenario import load
-    from node.process import VehicleRadio
+    from node.stack import VehicleStack
 
-    radio = VehicleRadio(load(Path(__file__).resolve().parents[2] / "scenarios" / "hil3.toml").node_config(vehicle))
-    radio.app.step(0, platoon_state(0))
+    stack = VehicleStack(load(Path(__file__).resolve().parents[2] / "scenarios" / "hil3.toml").node_config(vehicle))
+    stack.app.step(0, platoon_state(0))
     for data in mutated_blocks(20_000, seed=vehicle):
-        radio.deliver_block(0, data)
-        if not radio.app.is_leader:
-            assert radio.app.accel_mps2 is None or -2.94 <= radio.app.accel_mps2 <= 4.0
+        stack.deliver_block(0, data)
+        if not stack.app.is_leader:
+            assert stack.app.accel_mps2 is None or -2.94 <= stack.app.accel_mps2 <= 4.0
     err = capfd.readouterr().err
     assert "dropped a" in err and "Traceback" not in err
 

@@ -13,7 +13,7 @@ from node.mac import MacConfig, SpsMac
 from node.outbox import Outbox
 from node.predictive import CalibrationPacket, StatusPacket, decode, encode
 from node.predictive.messages import ConfirmationPacket
-from node.process import VehicleRadio
+from node.stack import VehicleStack
 from node.traffic import HEADER_BYTES
 from sumo_bridge.protocol import WorldState
 
@@ -33,12 +33,12 @@ def confirmations_per_transmission(seed: int) -> list[int]:
     """The leader of hil3.toml (ACCEL to two followers every 10 ms, T2 = 20, its real MAC and outbox):
     a calibration arrives at a random ms; how many of its three confirmation repeats each
     transmission carried."""
-    radio = VehicleRadio(dataclasses.replace(HIL3_LEADER, seed=seed))
-    app = radio.app
+    stack = VehicleStack(dataclasses.replace(HIL3_LEADER, seed=seed))
+    app = stack.app
     k_c = 200 + int(np.random.default_rng(seed).integers(100))
     copies = []
     for k in range(k_c + 60):
-        packet, _ = radio._app_packet(k, platoon_state(k))
+        packet, _ = stack._app_packet(k, platoon_state(k))
         if packet is not None:
             frames = split_frames(packet.payload[HEADER_BYTES:])
             n = sum(kind == PREDICTIVE and isinstance(decode(body), ConfirmationPacket) for kind, body in frames)

@@ -1,0 +1,203 @@
+"""One vehicle's per-subframe stack, at either level of detail (ARCHITECTURE.md, "Two levels of detail,
+one vehicle"): what it puts on air in ms k and what it makes of what it heard. No sockets and no PHY.
+
+The IQ vehicle (node.process.VehicleRadio) turns `next_transmission`'s SidelinkTransmission into
+samples and its receiver's SubframeReception back; the system level (hil/system.py) passes the same
+objects through the PHY abstraction instead. Traffic comes from the platoon application (node.app,
+scheduled by the Mode 4 MAC, node.mac, through node.outbox) when the vehicle has one, else from the
+periodic generator (node.traffic: its own subchannel, or through the MAC with traffic.scheduler = "mac").
+"""
+from __future__ import annotations
+
+import dataclasses
+import sys
+
+import numpy as np
+
+from node.app import VehicleApp, split_frames
+from node.config import NodeConfig
+from node.mac import SpsMac, sensing_report
+from node.outbox import Outbox
+from node.traffic import HEADER_BYTES, Packet, PeriodicTraffic, parse_payload, payload_header
+from radio.sidelink import pssch
+from radio.sidelink.transmitter import SidelinkTransmission, make_transmission
+from sumo_bridge.protocol import WorldState
+
+__all__ = ["VehicleStack", "LOG_FIELDS", "STATUS_FIELDS", "tx_row", "end_row"]
+
+# vehicle-<id>.csv: one row per event; status-<id>.csv (with an application): the statuses every ms.
+LOG_FIELDS = ("subframe", "event", "peer", "seq", "subchannel", "created_subframe", "rsrp_dbm", "n_subchannels")
+STATUS_FIELDS = ("k", "vehicle", "d_m", "v_mps", "a_mps2", "d_hat_m", "v_hat_mps", "sent")
+
+
+def tx_row(subframe: int, packet: Packet) -> dict:
+    """The event-log row of a packet sent in this subframe."""
+    return dict(subframe=subframe, event="tx", peer="", seq=packet.seq, subchannel=packet.subchannel,
+                created_subframe=packet.created_subframe, rsrp_dbm="", n_subchannels=packet.n_subchannels)
+
+
+def end_row(completed: int) -> dict:
+    """The log's last row: the subframes the vehicle fully processed (an interrupted run is judged up to there)."""
+    return dict(subframe=completed, event="end", peer="", seq="", subchannel="", created_subframe="", rsrp_dbm="")
+
+
+class VehicleStack:
+    """Traffic or application, outbox and MAC of one vehicle; deterministic for config.seed."""
+
+    def __init__(self, config: NodeConfig):
+        self.config = config
+        self.pool = config.pool
+        self.traffic = PeriodicTraffic(config.node_id, config.traffic, self.pool.n_subchannels, config.seed,
+                                       config.processing_latency_ms)
+        self._cyclic_shifts = np.random.default_rng(np.random.SeedSequence(config.seed, spawn_key=(config.node_id, 11)))
+        self.app = self.mac = self.outbox = None
+        self._waiting: Packet | None = None  # a generator packet the MAC has not granted yet
+        if config.app is not None or config.traffic.scheduler == "mac":
+            self.mac = SpsMac(config.mac, self.pool.n_subchannels, config.seed * 65536 + config.node_id)
+        if config.app is not None:
+            self.app = VehicleApp(config.app, config.node_id, config.seed)
+            fmt = pssch.PsschFormat.from_mcs(config.traffic.mcs, self.pool.pssch_n_prb(config.mac.subchannels_per_tx),
+                                             config.traffic.transmission_format)
+            self.outbox = Outbox(fmt.tbs // 8 - HEADER_BYTES, config.processing_latency_ms,
+                                 name=f"vehicle {config.node_id}")
+            self._seq = 0
+
+    def next_transmission(self, subframe: int, state: WorldState | None = None
+                          ) -> tuple[SidelinkTransmission | None, Packet | None]:
+        """(what goes on air, the packet it carries), or (None, None), for this subframe."""
+        grant = None
+        if self.app is not None:
+            packet, grant = self._app_packet(subframe, state)
+        elif self.mac is not None:
+            packet, grant = self._scheduled_packet(subframe)
+        else:
+            packet = self.traffic.due(subframe)
+        if packet is None:
+            return None, None
+        traffic = self.config.traffic
+        tx = make_transmission(self.pool, packet.payload, packet.subchannel, mcs=traffic.mcs,
+                               n_subchannels=packet.n_subchannels,
+                               transmission_format=traffic.transmission_format,
+                               priority=grant.priority if grant else 0,
+                               reservation_ms=grant.reservation_ms if grant else 0,
+                               pscch_cyclic_shift=int(self._cyclic_shifts.choice((0, 3, 6, 9))))
+        return tx, packet
+
+    def _scheduled_packet(self, k: int):
+        """(packet, grant) or (None, None): the generator's packet waits for the subframe and
+        subchannel the MAC grants (a newer packet replaces one still waiting, as in the MAC)."""
+        new = self.traffic.due(k)
+        if new is not None:
+            self._waiting = new
+        grant = self.mac.grant(k, len(new.payload) if new is not None else None)
+        if grant is None or self._waiting is None:
+            return None, None
+        p, self._waiting = self._waiting, None
+        return Packet(p.sender, p.seq, p.created_subframe, grant.subchannel, p.payload, grant.n_subchannels), grant
+
+    def _app_packet(self, k: int, state: WorldState):
+        """(packet, grant) or (None, None): the application's frames of ms k join the outbox
+        (node.outbox: latency, staleness, one repeat per transmission, leftovers re-announced to the
+        MAC), and go on air, as many as fit one transport block, when the MAC grants a subframe."""
+        sent, grant = self.outbox.take(k, self.app.step(k, state), self.mac)
+        if sent is None:
+            return None, None
+        self.app.on_sent(k, sent.frames)
+        packet = Packet(self.config.node_id, self._seq, sent.created_ms, grant.subchannel,
+                        payload_header(self.config.node_id, self._seq, sent.created_ms) + b"".join(sent.frames),
+                        grant.n_subchannels)
+        self._seq += 1
+        return packet, grant
+
+    def command(self, state: WorldState):
+        """The acceleration this vehicle's controller decides from state_k (None: it commands nothing). A
+        platoon follower applies what its leader last sent it."""
+        config, app = self.config, self.app
+        if app is not None and not app.is_leader:
+            return app.accel_mps2
+        if config.controller is None:
+            return None
+        me = state.index(config.node_id)
+        front = int(state.front[me])
+        if config.world_kind == "kinematics":  # free 3-D motion: a vector command
+            if front < 0:
+                return (0.0, 0.0, 0.0)
+            ahead = state.index(front)
+            return config.controller.accel_vector(float(state.gap_m[me]), state.position_m[ahead] - state.position_m[me],
+                                                  state.velocity_mps[me], state.velocity_mps[ahead])
+        if front < 0:
+            return 0.0
+        return config.controller.accel(float(state.gap_m[me]), float(state.speed_mps[me]),
+                                       float(state.speed_mps[state.index(front)]))
+
+    def summary(self, completed: int) -> dict | None:
+        """app-<id>.json: the application's packet counts and MAC events (None without an application)."""
+        app, outbox = self.app, self.outbox
+        if app is None:
+            return None
+        summary = {"vehicle": self.config.node_id, "leader": app.is_leader, "mode": app.config.mode,
+                   "sent": app.sent,  # application messages, by kind
+                   "on_air": {"transmissions": outbox.transmissions, "frames": outbox.frames,
+                              "dropped_stale": outbox.dropped_stale, "dropped_too_large": outbox.dropped_too_large},
+                   "rejected": app.rejected, "lost_statuses": app.lost_statuses,
+                   "first_command_ms": app.first_command_ms,
+                   "mac": dataclasses.asdict(self.mac.stats), "ms_completed": completed}
+        if not app.is_leader and app.config.mode == "predictive":
+            summary["source"] = {"calibrations_confirmed": app.source.confirmed, "switches": app.source.switches,
+                                 "repairs": app.source.repairs}
+        elif app.is_leader:
+            summary["destination"] = dict(app.destination.received)
+        return summary
+
+    def hear(self, subframe: int, reception, deliver_k: int | None = None) -> list[dict]:
+        """Log rows for one subframe's reception (radio.sidelink.receiver.SubframeReception, from the IQ
+        receiver or the abstraction; None when the vehicle transmitted: half duplex, nothing sensed).
+        The MAC senses it (an idle subframe too, at its noise floor, so 36.213 §14.1.1.6 step 8 averages
+        S-RSSI over every sensed subframe) and, with an application, its frames reach it in ms deliver_k."""
+        if reception is None:
+            return []
+        if self.mac is not None:
+            self.mac.observe(subframe, *sensing_report(reception))
+        if self.app is not None:
+            self.deliver(subframe if deliver_k is None else deliver_k, reception)
+        rows = []
+        for d in reception.decoded:
+            rsrp_dbm = 10 * np.log10(d.pssch_rsrp) if d.pssch_rsrp > 0 else float("-inf")
+            if d.transport_block is None:
+                rows.append(dict(subframe=subframe, event="pssch_crc_fail", peer="", seq="", subchannel=d.subchannel,
+                                 created_subframe="", rsrp_dbm=f"{rsrp_dbm:.1f}"))
+                continue
+            origin = parse_payload(np.packbits(d.transport_block).tobytes())
+            if origin is None:
+                continue  # a packet that is not ours: nothing to match it to
+            sender, seq, created = origin
+            rows.append(dict(subframe=subframe, event="rx", peer=sender, seq=seq, subchannel=d.subchannel,
+                             created_subframe=created, rsrp_dbm=f"{rsrp_dbm:.1f}", n_subchannels=d.n_subchannels))
+        return rows
+
+    def deliver(self, k: int, reception) -> None:
+        """The application frames of one received subframe, delivered in ms k."""
+        if self.app is None:
+            return
+        for d in reception.decoded:
+            if d.transport_block is not None:
+                self.deliver_block(k, np.packbits(d.transport_block).tobytes())
+
+    def deliver_block(self, k: int, data: bytes) -> None:
+        """One decoded transport block's frames to the application in ms k. Whatever the bytes, nothing
+        escapes but a line on stderr: a malformed packet or frame is dropped, naming what was wrong."""
+        origin = parse_payload(data)
+        if origin is None:
+            return
+        try:
+            frames = split_frames(data[HEADER_BYTES:])
+        except ValueError as error:
+            print(f"vehicle {self.config.node_id}: dropped a malformed packet from vehicle {origin[0]}: {error}",
+                  file=sys.stderr)
+            return
+        for kind, body in frames:
+            try:
+                self.app.on_frame(k, kind, body, origin[0])
+            except ValueError as error:
+                print(f"vehicle {self.config.node_id}: dropped a frame from vehicle {origin[0]}: {error}",
+                      file=sys.stderr)
