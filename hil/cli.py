@@ -199,7 +199,12 @@ def run_testbed(args) -> int:
         last[0] = done
 
     started = time.monotonic()
-    outcome = launch(args.scenario, args.set, scenario, run_dir, progress)
+    if scenario.radio.phy == "abstract":  # the system level: one process, no waveforms
+        from hil.system import run_system
+
+        outcome = run_system(scenario, run_dir, progress)
+    else:
+        outcome = launch(args.scenario, args.set, scenario, run_dir, progress)
     bar.close()
     wall_s = time.monotonic() - started
     m = outcome.metrics or {}

@@ -45,7 +45,10 @@ def available_memory_mb() -> float | None:
 
 
 def memory_shortfall(scenario: Scenario) -> str | None:
-    """Why the machine cannot hold this scenario's processes (None if it can, or cannot tell)."""
+    """Why the machine cannot hold this scenario's processes (None if it can, or cannot tell; the
+    system level is one process)."""
+    if scenario.radio.phy == "abstract":
+        return None
     processes = len(scenario.vehicles) + 1 + (scenario.world.kind != "none")
     need = processes * PROCESS_MEMORY_MB
     have = available_memory_mb()
@@ -82,13 +85,13 @@ def _spawn(args: list[str], log_path: Path, pipe_stdout: bool = False) -> subpro
                                 stderr=log, text=True, env=env)
 
 
-class _Terminated(Exception):
+class Terminated(Exception):
     """SIGTERM reached the launcher: stop like Ctrl-C, exit 143."""
 
 
-class _Signals:
+class RunSignals:
     """The launcher's signal handling. While the run goes, SIGINT is KeyboardInterrupt and SIGTERM
-    raises _Terminated; once it is stopping (`stopping()`), further signals no longer interrupt the
+    raises Terminated; once it is stopping (`stopping()`), further signals no longer interrupt the
     writing of the results: they set `hurry`, and the children still running are killed at once
     instead of after their grace period."""
 
@@ -104,7 +107,7 @@ class _Signals:
 
     @staticmethod
     def _terminate(*_):
-        raise _Terminated
+        raise Terminated
 
     def _again(self, *_):
         self.hurry.set()
@@ -178,14 +181,11 @@ def launch(scenario_path: Path, overrides: list[str], scenario: Scenario, run_di
 
     reader = threading.Thread(target=follow_emulator, daemon=True)
     reader.start()
-    with _Signals() as signals:
+    with RunSignals() as signals:
         return _supervise(processes, reader, signals, scenario, run_dir, done, warm_files)
 
 
 def _supervise(processes, reader, signals, scenario, run_dir, done, warm_files) -> RunOutcome:
-    from hil.plots import plot_prr_by_distance, plot_status, plot_trajectory
-    from hil.results import compute_metrics, compute_status_metrics, json_safe
-
     code, message = 0, "completed"
     interrupted = False
     try:
@@ -201,7 +201,7 @@ def _supervise(processes, reader, signals, scenario, run_dir, done, warm_files) 
             time.sleep(0.05)
     except KeyboardInterrupt:
         code, message, interrupted = 130, f"interrupted at subframe {done[0]}", True
-    except _Terminated:
+    except Terminated:
         code, message = 143, f"terminated (SIGTERM) at subframe {done[0]}"
     finally:
         signals.stopping()  # from here a signal hurries the stop; it never cuts the results off
@@ -218,6 +218,24 @@ def _supervise(processes, reader, signals, scenario, run_dir, done, warm_files) 
             completed = json.loads((run_dir / "emulator.json").read_text())["subframes_completed"]
         except (OSError, ValueError, KeyError):
             completed = done[0]
+    collisions = None
+    bridge = run_dir / "bridge.json"
+    if bridge.exists():
+        try:
+            collisions = json.loads(bridge.read_text())["collisions"]
+        except (ValueError, KeyError):
+            collisions = "unreadable"
+    metrics = write_results(scenario, run_dir, code, completed, collisions)
+    return RunOutcome(code, message, run_dir, metrics)
+
+
+def write_results(scenario: Scenario, run_dir: Path, code: int, completed: int, collisions=None) -> dict:
+    """metrics.json and the plots of a run directory whose logs cover `completed` subframes (either
+    level of detail writes the same logs); collisions: the world's list, None without a world,
+    "unreadable" when its file was."""
+    from hil.plots import plot_prr_by_distance, plot_status, plot_trajectory
+    from hil.results import compute_metrics, compute_status_metrics, json_safe
+
     metrics = compute_metrics(scenario, run_dir, completed)
     metrics["complete"] = code == 0
     metrics["subframes_done"] = completed
@@ -227,15 +245,11 @@ def _supervise(processes, reader, signals, scenario, run_dir, done, warm_files) 
         followers = [int(f) for f in status["followers"]]
         if followers:
             plot_status(run_dir, status["leader"], followers, run_dir / "status.png", scenario.name)
-    bridge = run_dir / "bridge.json"
-    if bridge.exists():
-        try:
-            metrics["collisions"] = json.loads(bridge.read_text())["collisions"]
-        except (ValueError, KeyError):
-            metrics["collisions"] = None
+    if collisions is not None:
+        metrics["collisions"] = None if collisions == "unreadable" else collisions
     (run_dir / "metrics.json").write_text(json.dumps(json_safe(metrics), indent=2, allow_nan=False))
     if metrics["attempts"]:
         plot_prr_by_distance(metrics, run_dir / "prr_by_distance.png", scenario.name)
     if (run_dir / "trajectory.csv").exists():
         plot_trajectory(run_dir / "trajectory.csv", run_dir / "trajectory.png", scenario.name)
-    return RunOutcome(code, message, run_dir, metrics)
+    return metrics

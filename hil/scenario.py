@@ -32,6 +32,7 @@ MAX_PEER_TIMEOUT_S = 3600.0
 MAX_SEED = 2**63 - 1
 MAX_VEHICLES = 1024
 MAX_NAME_CHARS = 100
+PHY_LEVELS = ("iq", "abstract")
 
 
 class ScenarioError(ValueError):
@@ -72,8 +73,12 @@ class RadioConfig:
     subchannel_size_rb: int = 26
     tx_power_dbm: float = 23.0
     noise_figure_db: float = 9.0
+    # "iq": the testbed (emulator and vehicle processes, waveforms); "abstract": the system level
+    # (hil/system.py: one process, the PHY abstraction's SINR and BLER tables in place of waveforms).
+    phy: str = "iq"
 
     def _validate(self, at: str) -> None:
+        _require(self.phy in PHY_LEVELS, f"{at}.phy", f"must be one of {PHY_LEVELS}")
         _require(self.bandwidth_mhz in (10, 20), f"{at}.bandwidth_mhz", "must be 10 or 20")
         _require(1e8 <= self.carrier_hz <= 1e11, f"{at}.carrier_hz", "must be between 100 MHz and 100 GHz")
         _require(-30 <= self.tx_power_dbm <= 33, f"{at}.tx_power_dbm", "must be between -30 and 33 dBm")

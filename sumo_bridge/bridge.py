@@ -50,6 +50,30 @@ TRAJECTORY_FIELDS = ("k", "vehicle", "x_m", "y_m", "z_m", "speed_mps", "accel_mp
                      "gap_m", "front")
 
 
+class TrajectoryLog:
+    """trajectory.csv: every vehicle's state every `every_ms` steps, flushed every 100 steps (also the
+    system level's, hil/system.py, so both levels write the same file)."""
+
+    def __init__(self, path: Path, every_ms: int):
+        self.every_ms = every_ms
+        self._file = path.open("w", newline="")
+        self._writer = csv.writer(self._file)
+        self._writer.writerow(TRAJECTORY_FIELDS)
+
+    def write(self, state) -> None:
+        if state.k % self.every_ms == 0:
+            # Columns as Python numbers first: the csv module formats numpy scalars ~5x slower.
+            x, y, z = state.position_m.T.tolist()
+            self._writer.writerows(zip(
+                [state.k] * len(x), state.ids.tolist(), x, y, z, state.speed_mps.tolist(), state.accel_mps2.tolist(),
+                state.heading_rad.tolist(), state.lane.tolist(), state.gap_m.tolist(), state.front.tolist()))
+        if state.k % 100 == 0:
+            self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+
 @dataclass(frozen=True)
 class BridgeSettings:
     """How the bridge process runs (from the scenario's [run] and [world])."""
@@ -102,8 +126,7 @@ class _BridgeProcess:
         self.router.setsockopt(zmq.LINGER, 0)
         self.router.setsockopt(zmq.ROUTER_MANDATORY, 1)
         self.router.setsockopt(zmq.MAXMSGSIZE, MAX_PEER_MESSAGE_BYTES)  # peers send ready/command: tiny
-        self._trajectory_file = None
-        self._trajectory = None
+        self._trajectory: TrajectoryLog | None = None
 
     @staticmethod
     def log(message: str) -> None:
@@ -248,20 +271,11 @@ class _BridgeProcess:
         for a, b in state.collisions:
             self.collisions.append({"k": state.k, "vehicles": [a, b]})
             self.log(f"collision at step {state.k}: vehicles {a} and {b}")
-        if state.k % self.settings.trajectory_every_ms == 0:
-            # Columns as Python numbers first: the csv module formats numpy scalars ~5x slower.
-            x, y, z = state.position_m.T.tolist()
-            self._trajectory.writerows(zip(
-                [state.k] * len(x), state.ids.tolist(), x, y, z, state.speed_mps.tolist(), state.accel_mps2.tolist(),
-                state.heading_rad.tolist(), state.lane.tolist(), state.gap_m.tolist(), state.front.tolist()))
-        if state.k % 100 == 0:
-            self._trajectory_file.flush()
+        self._trajectory.write(state)
 
     def run(self) -> None:
         settings = self.settings
-        self._trajectory_file = (self.out_dir / "trajectory.csv").open("w", newline="")
-        self._trajectory = csv.writer(self._trajectory_file)
-        self._trajectory.writerow(TRAJECTORY_FIELDS)
+        self._trajectory = TrajectoryLog(self.out_dir / "trajectory.csv", settings.trajectory_every_ms)
         self.bind()
         self.world = make_world(self.spec, self.out_dir / "sumo")
         state = self.world.start()
@@ -295,8 +309,8 @@ class _BridgeProcess:
             pass
         if self.world is not None:
             self.world.close()
-        if self._trajectory_file is not None:
-            self._trajectory_file.close()
+        if self._trajectory is not None:
+            self._trajectory.close()
         self.pub.close(linger=5000)  # the last state and `end` must reach the peers before we go
         self.router.close(0)
         self.context.term()
