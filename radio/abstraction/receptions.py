@@ -88,17 +88,23 @@ class SubframeAbstraction:
         return share, pscch_rbs, pssch_rbs, n_subchannels, fmt
 
     def _rb_gains(self, i: int, j: int, subframe: int) -> np.ndarray:
-        """|H|^2 of link i -> j per (fading instant, RB); ones without fading."""
+        """|H|^2 of link i -> j per (fading instant, RB)."""
         fading = self.scene.fading(i, j)
-        if fading is None:
-            return np.ones((len(FADING_SYMBOLS), self.n_rb))
         start = subframe * self.numerology.samples_per_subframe
         g = fading.tap_gains(start + self._fading_offsets)  # (taps, instants)
         tau = fading.tap_delays_samples / fading.sample_rate_hz
         steering = np.exp(-2j * np.pi * tau[:, None] * self._rb_hz[None, :])  # (taps, RB)
         return np.abs(g.T @ steering) ** 2
 
+    def _audible(self, power_mw: np.ndarray) -> np.ndarray:
+        """(T, R) bool: the links each receiver hears (scene.audible, column by column)."""
+        heard = np.zeros(power_mw.shape, bool)
+        for c in range(power_mw.shape[1]):
+            heard[self.scene.audible(power_mw[:, c]), c] = True
+        return heard
+
     def receptions(self, subframe: int, transmissions: dict, positions, velocities=None) -> dict:
+        """{node id: SubframeReception, or None for a transmitter} of subframe k; all receivers at once."""
         scene = self.scene
         pos = scene.check_positions(positions)
         scene.observe_velocities(velocities)
@@ -111,35 +117,42 @@ class SubframeAbstraction:
             out.update({scene.ids[j]: self._noise_floor for j in receivers})
             return out
         budget = scene.budget(pos, transmitting, receivers, [t[2] for t in on_air])
+        heard = self._audible(budget.power_mw)  # (T, R)
+        self.last_active_links = int(heard.sum())
         layouts = [self._layout(t[1]) for t in on_air]
-        share = np.stack([layout[0] for layout in layouts])  # (T, RB)
-        for c, j in enumerate(receivers):
-            keep = scene.audible(budget.power_mw[:, c])
-            if keep.size == 0:
-                out[scene.ids[j]] = self._noise_floor
+        share = np.stack([layout[0] for layout in layouts])  # (T, RB) power per RE over the transmit power
+        # Received power per RE, (T, R, instants, RB); without fading one instant says it all.
+        power = (budget.power_mw * heard)[:, :, None, None] * share[:, None, None, :]
+        if scene.spec.fading != "none":
+            power = np.repeat(power, len(FADING_SYMBOLS), axis=2)
+            for t, c in zip(*np.nonzero(heard)):
+                power[t, c] *= self._rb_gains(on_air[t][0], receivers[c], subframe)
+        total = power.sum(axis=0) + self.noise_re_mw  # (R, instants, RB)
+        decoded: list[list] = [[] for _ in receivers]
+        for t, (_, tx, _) in enumerate(on_air):
+            _, pscch_rbs, pssch_rbs, n_subchannels, fmt = layouts[t]
+            sinr = power[t] / (total - power[t])  # (R, instants, RB)
+            rows = np.flatnonzero(heard[t])
+            n = rows.size
+            sci_ok = self._rng.random(n) >= self.pscch_bler(
+                self.effective_sinr_db(sinr[rows][:, :, pscch_rbs].reshape(n, -1), PSCCH_BITS_PER_SYMBOL))
+            rows = rows[sci_ok]
+            n = rows.size
+            if not n:
                 continue
-            self.last_active_links += keep.size
-            # Received power per RE, (T, instants, RB), of the links this receiver hears.
-            power = np.zeros((len(on_air), len(FADING_SYMBOLS), self.n_rb))
-            for t in keep:
-                power[t] = budget.power_mw[t, c] * share[t] * self._rb_gains(on_air[t][0], j, subframe)
-            total = power.sum(axis=0) + self.noise_re_mw  # (instants, RB)
-            decoded = []
-            for t in keep:
-                tx = on_air[t][1]
-                _, pscch_rbs, pssch_rbs, n_subchannels, fmt = layouts[t]
-                sinr = power[t] / (total - power[t])
-                sci_ok = self._rng.random() >= self.pscch_bler(
-                    self.effective_sinr_db(sinr[:, pscch_rbs].ravel(), PSCCH_BITS_PER_SYMBOL))
-                if not sci_ok:
-                    continue
-                bler = self.pssch_bler(tx.sci.mcs, fmt.n_prb, tx.sci.transmission_format,
-                                       self.effective_sinr_db(sinr[:, pssch_rbs].ravel(), BITS_PER_SYMBOL[fmt.scheme]))
-                tb = tx.transport_block if self._rng.random() >= bler else None
-                rsrp = float(power[t][:, pssch_rbs].mean())
-                decoded.append(DecodedTransmission(tx.subchannel, n_subchannels, tx.sci, tb, rsrp,
-                                                   tx.pscch_cyclic_shift))
-            s_rssi = np.array([total.mean(axis=0)[rbs].sum() for rbs in self._subchannel_rbs]) * SUBCARRIERS_PER_RB
-            decoded.sort(key=lambda d: d.subchannel)  # the IQ receiver reports in subchannel order
-            out[scene.ids[j]] = SubframeReception(decoded, s_rssi)
+            bler = self.pssch_bler(tx.sci.mcs, fmt.n_prb, tx.sci.transmission_format, self.effective_sinr_db(
+                sinr[rows][:, :, pssch_rbs].reshape(n, -1), BITS_PER_SYMBOL[fmt.scheme]))
+            crc_ok = self._rng.random(n) >= bler
+            rsrp = power[t][rows][:, :, pssch_rbs].reshape(n, -1).mean(axis=1)
+            for c, ok, p in zip(rows.tolist(), crc_ok.tolist(), rsrp.tolist()):
+                decoded[c].append(DecodedTransmission(tx.subchannel, n_subchannels, tx.sci,
+                                                      tx.transport_block if ok else None, p, tx.pscch_cyclic_shift))
+        mean_total = total.mean(axis=1)  # (R, RB)
+        s_rssi = np.stack([mean_total[:, rbs].sum(axis=1) for rbs in self._subchannel_rbs], axis=1) * SUBCARRIERS_PER_RB
+        for c, j in enumerate(receivers):
+            if not heard[:, c].any():
+                out[scene.ids[j]] = self._noise_floor  # IDLE, as the emulator answers
+                continue
+            found = sorted(decoded[c], key=lambda d: d.subchannel)  # the IQ receiver reports in subchannel order
+            out[scene.ids[j]] = SubframeReception(found, s_rssi[c])
         return out
