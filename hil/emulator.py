@@ -712,7 +712,6 @@ class _EmulatorProcess:
         self._occupancy.writerow(["subframe", "transmitters", "n_on_air"])
         paced = run.mode == "paced"
         velocities = np.array([v.velocity_mps for v in self.scenario.vehicles], float)
-        start_positions = np.array([v.position_m for v in self.scenario.vehicles], float)
         self.core.prepare()  # while the vehicles start up
         if self.bridge is not None:
             self._bridge_handshake()
@@ -725,7 +724,7 @@ class _EmulatorProcess:
                 self.t0 = time.monotonic()
             transmissions = {node: entry for node, entry in got.items() if entry is not None}
             if self.bridge is None:
-                positions = start_positions + velocities * (k * 1e-3)  # position_at, vectorised
+                positions = self.scenario.positions_at(k)
             else:
                 positions, velocities = self._bridge_state(k)
             if transmissions:

@@ -7,6 +7,7 @@ same paths, so a sweep can change any field from the command line.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
 import re
@@ -33,6 +34,8 @@ MAX_SEED = 2**63 - 1
 MAX_VEHICLES = 1024
 MAX_NAME_CHARS = 100
 PHY_LEVELS = ("iq", "abstract")
+MIN_HEADWAY_M = 5.0  # a vehicle's length plus nothing: the densest a lane can be
+HIGHWAY_STREAM = 0x484957  # SeedSequence tag of the highway's placement
 
 
 class ScenarioError(ValueError):
@@ -159,6 +162,69 @@ class WorldConfig:
 
 
 @dataclass(frozen=True)
+class HighwayConfig:
+    """A road filled by density (TR 36.885 Annex A.1.2 freeway: 3 lanes per direction, 4 m lanes, vehicles
+    dropped per lane uniformly at random, i.e. a Poisson process conditioned on the count; a straight
+    road of length_m whose ends wrap around, so nobody leaves and interference is the same everywhere).
+    With density_veh_per_km > 0 the loader makes the [[vehicles]] (ids 1..N) moving at their lane's
+    speed in x (+x one way, -x the other), at constant velocity (no world)."""
+
+    density_veh_per_km: float = 0.0  # over all lanes of both directions; 0: no generated road
+    length_m: float = 2000.0
+    lanes_per_direction: int = 3
+    lane_width_m: float = 4.0
+    two_way: bool = True
+    lane_speeds_kmh: tuple[float, ...] = (70.0, 70.0, 70.0)  # per lane, slowest lane first; both directions
+    wrap_around: bool = True
+
+    def _validate(self, at: str) -> None:
+        _require(0 <= self.density_veh_per_km <= 1000, f"{at}.density_veh_per_km", "must be in 0..1000 vehicles/km")
+        _require(100 <= self.length_m <= 100_000, f"{at}.length_m", "must be between 100 m and 100 km")
+        _require(1 <= self.lanes_per_direction <= 8, f"{at}.lanes_per_direction", "must be in 1..8")
+        _require(2 <= self.lane_width_m <= 6, f"{at}.lane_width_m", "must be in 2..6 m")
+        _require(len(self.lane_speeds_kmh) == self.lanes_per_direction, f"{at}.lane_speeds_kmh",
+                 f"needs one speed per lane ({self.lanes_per_direction}), got {len(self.lane_speeds_kmh)}")
+        _require(all(0 <= v <= MAX_SPEED_MPS * 3.6 for v in self.lane_speeds_kmh), f"{at}.lane_speeds_kmh",
+                 f"speeds must be in 0..{MAX_SPEED_MPS * 3.6:g} km/h")
+        if self.density_veh_per_km > 0:
+            n = self.vehicle_count()
+            _require(2 <= n <= MAX_VEHICLES, f"{at}.density_veh_per_km",
+                     f"{self.density_veh_per_km:g} vehicles/km on {self.length_m:g} m make {n} vehicles; "
+                     f"the road holds 2..{MAX_VEHICLES}")
+            per_lane_m = self.length_m / -(-n // self.n_lanes)
+            _require(per_lane_m >= MIN_HEADWAY_M, f"{at}.density_veh_per_km",
+                     f"{self.density_veh_per_km:g} vehicles/km leave {per_lane_m:.1f} m per vehicle in a lane, "
+                     f"less than the {MIN_HEADWAY_M:g} m a vehicle needs: the density does not fit the road")
+
+    @property
+    def n_lanes(self) -> int:
+        return self.lanes_per_direction * (2 if self.two_way else 1)
+
+    def vehicle_count(self) -> int:
+        return round(self.density_veh_per_km * self.length_m / 1000.0)
+
+    def vehicles(self, seed: int) -> list[dict]:
+        """The [[vehicles]] tables of the road: lane by lane (lane 0 the slowest, the +x direction
+        first), positions uniform on the lane, seeded by run.seed."""
+        import numpy as np
+
+        n = self.vehicle_count()
+        rng = np.random.default_rng(np.random.SeedSequence((seed, HIGHWAY_STREAM)))
+        lanes = np.arange(n) % self.n_lanes  # as even a share per lane as the count allows
+        out = []
+        for lane in range(self.n_lanes):
+            direction = 1.0 if lane < self.lanes_per_direction else -1.0
+            index = lane % self.lanes_per_direction
+            # +x lanes from y = lane_width / 2 outwards, -x lanes mirrored on the other side of the median
+            y = direction * (index + 0.5) * self.lane_width_m
+            speed = self.lane_speeds_kmh[index] / 3.6
+            for x in np.sort(rng.uniform(0.0, self.length_m, int(np.sum(lanes == lane)))):
+                out.append({"id": len(out) + 1, "position_m": [float(x), float(y), 1.5],
+                            "velocity_mps": [direction * speed, 0.0, 0.0]})
+        return out
+
+
+@dataclass(frozen=True)
 class PlatoonConfig:
     """A platoon (SUMO) or formation (kinematic world): leader first. In SUMO the vehicles enter one
     lane at `leader_start_m` (the leader's front bumper, along its first edge), each `gaps_m` (bumper to
@@ -270,6 +336,7 @@ class Scenario:
     app: AppSection = field(default_factory=AppSection)
     predictive: PredictiveConfig = field(default_factory=PredictiveConfig)
     mac: MacConfig = field(default_factory=MacConfig)
+    highway: HighwayConfig = field(default_factory=HighwayConfig)
 
     def _validate(self, at: str) -> None:
         _require(bool(_NAME.fullmatch(self.name)) and len(self.name) <= MAX_NAME_CHARS, "name",
@@ -281,6 +348,8 @@ class Scenario:
         _require(len(set(ids)) == len(ids), "vehicles", f"ids must be unique, got {ids}")
         self._validate_traffic()
         world = self.world
+        _require(self.highway.density_veh_per_km == 0 or world.kind == "none", "highway.density_veh_per_km",
+                 "the generated road moves its vehicles at constant velocity: world.kind must be 'none'")
         if world.kind == "none":
             _require(not self.platoons, "platoons", "need a world (world.kind = 'sumo' or 'kinematics')")
             for i, v in enumerate(self.vehicles):
@@ -343,6 +412,30 @@ class Scenario:
         leader = self.app.leader if self.app.leader >= 0 else (self.platoons[0].vehicles[0] if self.platoons else -1)
         return next((p.vehicles for p in self.platoons if p.vehicles[0] == leader), None)
 
+    @property
+    def wrap_x_m(self) -> float:
+        """The road length whose ends wrap around in x (TR 36.885 A.1.2), 0 if none."""
+        h = self.highway
+        return h.length_m if h.density_veh_per_km > 0 and h.wrap_around else 0.0
+
+    def positions_at(self, subframe: int):
+        """(N, 3) positions (m) of the vehicles (scenario order) at a subframe at constant velocity (no
+        world). On a wrapping road they are not folded: distances are taken round it
+        (radio.channel.scene.separation), and the shadowing sees the distance truly travelled."""
+        start, velocity = self._start_kinematics
+        return start + velocity * (subframe * 1e-3)
+
+    @functools.cached_property
+    def _start_kinematics(self):
+        """(positions, velocities) (N, 3) of [[vehicles]], read-only, computed once."""
+        import numpy as np
+
+        arrays = (np.array([v.position_m for v in self.vehicles], float),
+                  np.array([v.velocity_mps for v in self.vehicles], float))
+        for a in arrays:
+            a.setflags(write=False)
+        return arrays
+
     def channel_spec(self):
         """The radio.channel.scene ChannelSpec of this scenario (nodes in scenario order)."""
         from radio.channel.scene import ChannelSpec
@@ -355,7 +448,7 @@ class Scenario:
             noise_figure_db=self.radio.noise_figure_db, path_loss=ch.path_loss, shadowing=ch.shadowing,
             fading=ch.fading, doppler_spectrum=ch.doppler_spectrum, k_factor_db=ch.k_factor_db,
             propagation_delay=ch.propagation_delay, cfo=ch.cfo, cfo_ppm=tuple(v.cfo_ppm for v in self.vehicles),
-            velocities_mps=tuple(v.velocity_mps for v in self.vehicles))
+            velocities_mps=tuple(v.velocity_mps for v in self.vehicles), wrap_x_m=self.wrap_x_m)
 
     def world_spec(self):
         """The sumo_bridge WorldSpec of this scenario (vehicles in scenario order)."""
@@ -596,4 +689,12 @@ def load(source: str | Path | dict, overrides: list[str] = ()) -> Scenario:
                     world[name] = str(path.parent / world[name])
     for text in overrides:
         _set_path(document, *parse_override(text))
+    highway = document.get("highway")
+    if isinstance(highway, dict) and highway.get("density_veh_per_km", 0):
+        _require("vehicles" not in document, "vehicles", "a [highway] with a density places the vehicles itself")
+        road = _build(HighwayConfig, highway, "highway")
+        run = document.get("run")
+        seed = run.get("seed", RunConfig.seed) if isinstance(run, dict) else RunConfig.seed
+        _require(isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0, "run.seed", "must be an integer >= 0")
+        document = {**document, "vehicles": road.vehicles(seed)}
     return _build(Scenario, document, "")

@@ -57,6 +57,7 @@ class SystemLevel:
         self.scene = ChannelScene(scenario.channel_spec())
         self.phy = SubframeAbstraction(self.scene, scenario.radio.pool(),
                                        numerology_for_bandwidth(scenario.radio.bandwidth_mhz))
+        self._velocities = np.array([v.velocity_mps for v in scenario.vehicles], float)
         self.completed = 0
         self.cost_s = 0.0
         self.loop_s = 0.0
@@ -66,9 +67,7 @@ class SystemLevel:
         """(positions, velocities) (N, 3) at subframe k: the world's, or constant velocity."""
         if state is not None:
             return state.position_m, state.velocity_mps
-        s = self.scenario
-        velocities = np.array([v.velocity_mps for v in s.vehicles], float)
-        return np.array([v.position_m for v in s.vehicles], float) + velocities * (k * 1e-3), velocities
+        return self.scenario.positions_at(k), self._velocities
 
     def run(self, progress=None, signals=None) -> tuple[int, str]:
         """(exit code, message): 0 completed, 1 crashed, 130 interrupted, 143 terminated (signals: the

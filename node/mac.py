@@ -63,6 +63,7 @@ import numpy as np
 from radio.sidelink.sci import RESERVATION_MS_TO_CODE
 
 P_STEP = 100  # Table 14.1.1-1, FDD
+CBR_WINDOW_MS = 100  # 36.214 §5.1.30: CBR over subframes [n-100, n-1]
 RESERVATIONS_MS = tuple(sorted(ms for ms in RESERVATION_MS_TO_CODE if ms))  # Table 14.2.1-2: 20, 50, 100..1000
 UNUSED_RELEASE_MS = 1000  # 36.321 §5.14.1.1: no transmission on the grant during the last second
 
@@ -87,6 +88,7 @@ class MacConfig:
     subchannels_per_tx: int = 1  # L_subCH
     sensing_window_ms: int = 10 * P_STEP  # step 2: t_{n-10 P_step} .. t_{n-1}
     allowed_reservations_ms: tuple[int, ...] = RESERVATIONS_MS  # restrictResourceReservationPeriod (step 5)
+    cbr_threshold_dbm: float = -94.0  # sl-ThresS-RSSI-CBR (36.331: -112..-16 dBm in 2 dB steps)
 
     def __post_init__(self) -> None:
         t2_max = min(100, self.rri_ms) if self.rri_ms in RESERVATIONS_MS else 100
@@ -209,6 +211,17 @@ class SpsMac:
             self._sci_len[row, subchannel] = length
             self._sci_rsv[row, subchannel] = reservation_ms
             self._sci_rsrp[row, subchannel] = rsrp_dbm
+
+    def channel_busy_ratio(self, k: int) -> float:
+        """CBR at subframe k (36.214 §5.1.30): the share of the pool's subchannels whose S-RSSI exceeded
+        cbr_threshold_dbm over the subframes k-100 .. k-1 this vehicle sensed (not its own transmissions,
+        which it could not measure); NaN if it sensed none."""
+        window = self._sensed_k >= max(k - CBR_WINDOW_MS, 0)  # -1: a row never sensed
+        window &= self._sensed_k < k
+        if not window.any():
+            return math.nan
+        busy = self._rssi_mw[window] > 10.0 ** (self.config.cbr_threshold_dbm / 10.0)
+        return float(busy.mean())
 
     def monitored(self, k: int) -> bool:
         """Whether subframe k's sensing is held (observed, not ours, still within the window)."""

@@ -76,10 +76,12 @@ class VehicleRadio:
         idle subframe (nobody on air) is sensed at the noise floor the emulator states; a subframe the
         vehicle transmitted in (half duplex) is not sensed at all."""
         if received.samples is not None:
-            return self.receive(subframe, received.samples, deliver_k)
-        if self.mac is not None and received.idle and received.noise_power_dbm is not None:
-            return self.stack.hear(subframe, self.receiver.receive_idle(10.0 ** (received.noise_power_dbm / 10.0)))
-        return []
+            reception = self.receiver.receive(received.samples, subframe % 10)
+        elif self.mac is not None and received.idle and received.noise_power_dbm is not None:
+            reception = self.receiver.receive_idle(10.0 ** (received.noise_power_dbm / 10.0))
+        else:
+            reception = None
+        return self.stack.hear(subframe, reception, deliver_k)
 
     def receive(self, subframe: int, samples: np.ndarray, deliver_k: int | None = None) -> list[dict]:
         """Log rows for everything decoded in one received subframe of samples (VehicleStack.hear)."""

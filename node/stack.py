@@ -23,10 +23,12 @@ from radio.sidelink import pssch
 from radio.sidelink.transmitter import SidelinkTransmission, make_transmission
 from sumo_bridge.protocol import WorldState
 
-__all__ = ["VehicleStack", "LOG_FIELDS", "STATUS_FIELDS", "tx_row", "end_row"]
+__all__ = ["VehicleStack", "LOG_FIELDS", "STATUS_FIELDS", "CBR_EVERY_MS", "tx_row", "end_row"]
+
+CBR_EVERY_MS = 100  # a vehicle with a MAC logs its channel busy ratio this often (a "cbr" row)
 
 # vehicle-<id>.csv: one row per event; status-<id>.csv (with an application): the statuses every ms.
-LOG_FIELDS = ("subframe", "event", "peer", "seq", "subchannel", "created_subframe", "rsrp_dbm", "n_subchannels")
+LOG_FIELDS = ("subframe", "event", "peer", "seq", "subchannel", "created_subframe", "rsrp_dbm", "n_subchannels", "cbr")
 STATUS_FIELDS = ("k", "vehicle", "d_m", "v_mps", "a_mps2", "d_hat_m", "v_hat_mps", "sent")
 
 
@@ -154,13 +156,16 @@ class VehicleStack:
         receiver or the abstraction; None when the vehicle transmitted: half duplex, nothing sensed).
         The MAC senses it (an idle subframe too, at its noise floor, so 36.213 §14.1.1.6 step 8 averages
         S-RSSI over every sensed subframe) and, with an application, its frames reach it in ms deliver_k."""
+        rows = []
+        if self.mac is not None and subframe % CBR_EVERY_MS == 0 and subframe:
+            cbr = self.mac.channel_busy_ratio(subframe)  # over subframes k-100 .. k-1, before k's sensing
+            rows.append(dict(subframe=subframe, event="cbr", cbr="" if cbr != cbr else f"{cbr:.4f}"))
         if reception is None:
-            return []
+            return rows
         if self.mac is not None:
             self.mac.observe(subframe, *sensing_report(reception))
         if self.app is not None:
             self.deliver(subframe if deliver_k is None else deliver_k, reception)
-        rows = []
         for d in reception.decoded:
             rsrp_dbm = 10 * np.log10(d.pssch_rsrp) if d.pssch_rsrp > 0 else float("-inf")
             if d.transport_block is None:

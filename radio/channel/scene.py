@@ -33,10 +33,19 @@ from radio.channel.link import SPEED_OF_LIGHT_MPS, LinkPath, cfo_hz, dbm_to_mw, 
 from radio.channel.pathloss import get_path_loss_model
 from radio.channel.shadowing import ShadowingField
 
-__all__ = ["ChannelSpec", "ChannelScene", "LinkBudget", "FADING_STREAM", "SKIP_BELOW_NOISE_DB"]
+__all__ = ["ChannelSpec", "ChannelScene", "LinkBudget", "FADING_STREAM", "SKIP_BELOW_NOISE_DB", "separation"]
 
 SKIP_BELOW_NOISE_DB = 30.0
 FADING_STREAM = 0x46414445  # SeedSequence stream tag: keeps the fading draws apart from others of one seed
+
+
+def separation(pos_a, pos_b, wrap_x_m: float = 0.0) -> np.ndarray:
+    """pos_b - pos_a (broadcast, (..., 3) m), with x taken the short way round a road of length
+    wrap_x_m whose ends wrap around (TR 36.885 A.1.2: every vehicle sees the same road both ways)."""
+    delta = np.asarray(pos_b, float) - np.asarray(pos_a, float)
+    if wrap_x_m:
+        delta[..., 0] = (delta[..., 0] + wrap_x_m / 2) % wrap_x_m - wrap_x_m / 2
+    return delta
 
 
 @dataclass(frozen=True)
@@ -57,9 +66,12 @@ class ChannelSpec:
     cfo: bool = True
     cfo_ppm: tuple[float, ...] = ()  # per node; () = all 0
     velocities_mps: tuple[tuple[float, float, float], ...] = ()  # starting velocities; () = all at rest
+    wrap_x_m: float = 0.0  # a road whose ends wrap around in x (TR 36.885 A.1.2): its length; 0 = none
 
     def __post_init__(self) -> None:
         n = len(self.node_ids)
+        if not (self.wrap_x_m >= 0):
+            raise ValueError(f"wrap_x_m must be >= 0, got {self.wrap_x_m!r}")
         if len(set(self.node_ids)) != n:
             raise ValueError(f"node_ids must be distinct, got {self.node_ids}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
@@ -144,6 +156,8 @@ class ChannelScene:
         tx = np.asarray(tx, dtype=np.int64)
         rx = np.asarray(rx, dtype=np.int64)
         at_tx, at_rx = positions[tx][:, None, :], positions[rx][None, :, :]
+        if self.spec.wrap_x_m:  # the transmitter's nearest image on the wrapping road
+            at_tx = at_rx - separation(at_tx, at_rx, self.spec.wrap_x_m)
         distance = np.linalg.norm(at_tx - at_rx, axis=-1)
         if self.path_loss.needs_geometry:  # the Manhattan model takes the street legs, not the distance
             loss_db = np.asarray(self.path_loss.loss_between_db(at_tx, at_rx, self.carrier_hz))

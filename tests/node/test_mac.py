@@ -362,3 +362,20 @@ def test_sensing_report_converts_linear_milliwatts_to_dbm():
     s_rssi_dbm, scis = sensing_report(Reception())
     assert s_rssi_dbm[0] == pytest.approx(-100.0) and s_rssi_dbm[1] < -250
     assert scis == [(1, 1, 100, 2, pytest.approx(-90.0))]
+
+
+def test_channel_busy_ratio_counts_subchannels_above_threshold_over_the_last_100_subframes():
+    # 36.214 §5.1.30: CBR at n = share of (subframe, subchannel) in [n-100, n-1] whose S-RSSI exceeds
+    # sl-ThresS-RSSI-CBR. Subchannel 0 busy (-80 dBm) in 30 of the 100 subframes, subchannel 1 never
+    # (-100 dBm, below the -94 dBm threshold): 30 / 200. An older busy subframe is out of the window.
+    mac = SpsMac(MacConfig(), 2, 1)
+    assert np.isnan(mac.channel_busy_ratio(0))
+    mac.observe(50, [-60.0, -60.0])  # outside [200, 299]
+    for k in range(200, 300):
+        mac.observe(k, [-80.0 if k % 10 < 3 else -100.0, -100.0])
+    assert mac.channel_busy_ratio(300) == pytest.approx(30 / 200)
+    # A subframe the vehicle transmitted in is not sensed and not counted.
+    mac = SpsMac(MacConfig(cbr_threshold_dbm=-110.0), 2, 1)
+    for k in range(100):
+        mac.observe(k, [-100.0, -120.0])
+    assert mac.channel_busy_ratio(100) == pytest.approx(0.5)
