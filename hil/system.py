@@ -14,6 +14,15 @@ Each subframe k follows the testbed's order exactly, so the two levels differ on
    node.process), then RX_k heard (MAC sensing; the application gets its frames in ms k+1), its
    statuses of ms k+1 logged, and on a control step its command_{k+1}.
 
+Many vehicles, one process (`batched`, the default): a vehicle with an application goes through its
+stack every ms, as in its process. The others (traffic generator, MAC) do nothing most ms, so
+- their `next_transmission` is called only at their `VehicleStack.wakeup` subframes (the traffic's next
+  packet, the MAC's next reserved subframe; the calls in between would change nothing);
+- their hearing is done for all of them at once: the subframe's sensing goes into one SensingBuffers
+  array that their MACs read (node.mac.record_sensing, the code SpsMac.observe runs), the CBR is their
+  MAC's own, and their log rows are the ones VehicleStack.hear writes, formatted many at a time.
+`batched=False` sends every vehicle through its stack every ms; a test checks both give the same files.
+
 The run directory is the testbed's: scenario.json, vehicle-<id>.csv, status-<id>.csv and app-<id>.json,
 occupancy.csv, trajectory.csv (with a world), metrics.json and the plots, plus system.json (status,
 subframes completed, real-time factor, cost per subframe; emulator.json's counterpart). Logs are
@@ -24,17 +33,19 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import time
 import traceback
-from contextlib import ExitStack
 from pathlib import Path
 
 import numpy as np
 
 from hil.launcher import RunOutcome, RunSignals, Terminated, write_results
 from hil.scenario import Scenario
-from node.stack import LOG_FIELDS, STATUS_FIELDS, VehicleStack, end_row, tx_row
+from node.mac import SensingBuffers, record_sensing
+from node.stack import (CBR_EVERY_MS, LOG_FIELDS, STATUS_FIELDS, VehicleStack, end_row, log_line, rsrp_to_dbm,
+                        tx_row)
 from radio.abstraction.receptions import SubframeAbstraction
 from radio.channel.scene import ChannelScene
 from radio.numerology import numerology_for_bandwidth
@@ -42,21 +53,40 @@ from radio.numerology import numerology_for_bandwidth
 __all__ = ["SystemLevel", "run_system"]
 
 FLUSH_EVERY_MS = 100
+_NEVER = np.iinfo(np.int64).max
+
+
+class _Log:
+    """One vehicle's event log: lines gathered in memory and written every FLUSH_EVERY_MS."""
+
+    def __init__(self, path: Path):
+        self.handle = path.open("w", newline="")
+        self.lines = [",".join(LOG_FIELDS) + "\r\n"]
+
+    def flush(self) -> None:
+        self.handle.write("".join(self.lines))
+        self.lines.clear()
+        self.handle.flush()
 
 
 class SystemLevel:
     """One scenario's world, vehicle stacks, scene and PHY abstraction; `run` writes the run directory."""
 
-    def __init__(self, scenario: Scenario, run_dir: Path):
+    def __init__(self, scenario: Scenario, run_dir: Path, batched: bool = True):
         if scenario.radio.phy != "abstract":
             raise ValueError(f"radio.phy is {scenario.radio.phy!r}: the system level runs phy = \"abstract\"")
         self.scenario = scenario
         self.run_dir = Path(run_dir)
         self.ids = [v.id for v in scenario.vehicles]
-        self.stacks = {v: VehicleStack(scenario.node_config(v)) for v in self.ids}
+        pool = scenario.radio.pool()
+        self.buffers = SensingBuffers.empty(len(self.ids), scenario.mac.sensing_window_ms, pool.n_subchannels)
+        self.stacks = [VehicleStack(scenario.node_config(v), (self.buffers, i)) for i, v in enumerate(self.ids)]
         self.scene = ChannelScene(scenario.channel_spec())
-        self.phy = SubframeAbstraction(self.scene, scenario.radio.pool(),
-                                       numerology_for_bandwidth(scenario.radio.bandwidth_mhz))
+        self.phy = SubframeAbstraction(self.scene, pool, numerology_for_bandwidth(scenario.radio.bandwidth_mhz))
+        # Vehicles heard and scheduled together (no application), and those with a MAC among them.
+        self.batch = np.array([i for i, s in enumerate(self.stacks) if batched and s.app is None], np.int64)
+        self.single = [i for i, s in enumerate(self.stacks) if not (batched and s.app is None)]
+        self.batch_mac = np.array([i for i in self.batch if self.stacks[i].mac is not None], np.int64)
         self._velocities = np.array([v.velocity_mps for v in scenario.vehicles], float)
         self.completed = 0
         self.cost_s = 0.0
@@ -76,102 +106,162 @@ class SystemLevel:
         run_dir = self.run_dir
         duration = scenario.run.duration_ms
         last = duration - 1
-        power = scenario.radio.tx_power_dbm
         period = scenario.world.control_period_ms
-        world = None
+        world = trajectory = None
         code, message = 0, "completed"
-        with ExitStack() as files:
-            def open_csv(name: str, fields, dict_rows: bool):
-                handle = files.enter_context((run_dir / name).open("w", newline=""))
-                writer = csv.DictWriter(handle, fieldnames=fields) if dict_rows else csv.writer(handle)
-                writer.writeheader() if dict_rows else writer.writerow(fields)
-                handles.append(handle)
-                return writer
+        self.logs = [_Log(run_dir / f"vehicle-{v}.csv") for v in self.ids]
+        status_files = {}
+        for i, stack in enumerate(self.stacks):
+            if stack.app is not None:
+                handle = (run_dir / f"status-{self.ids[i]}.csv").open("w", newline="")
+                status_files[i] = (handle, csv.writer(handle))
+                status_files[i][1].writerow(STATUS_FIELDS)
+        occupancy_file = (run_dir / "occupancy.csv").open("w", newline="")
+        occupancy = csv.writer(occupancy_file)
+        occupancy.writerow(("subframe", "transmitters", "n_on_air"))
+        # Each vehicle's TX of the coming subframe: (SidelinkTransmission, Packet) or None.
+        self.built: list = [None] * len(self.ids)
+        self.wake = np.full(len(self.ids), _NEVER, np.int64)
+        started = time.monotonic()
+        try:
+            state = None
+            if scenario.world.kind != "none":
+                from sumo_bridge.bridge import TrajectoryLog
+                from sumo_bridge.world import make_world
 
-            handles: list = []
-            logs = {v: open_csv(f"vehicle-{v}.csv", LOG_FIELDS, True) for v in self.ids}
-            status_logs = {v: open_csv(f"status-{v}.csv", STATUS_FIELDS, False)
-                           for v, stack in self.stacks.items() if stack.app is not None}
-            occupancy = open_csv("occupancy.csv", ("subframe", "transmitters", "n_on_air"), False)
-            trajectory = None
+                world = make_world(scenario.world_spec(), run_dir / "sumo")
+                trajectory = TrajectoryLog(run_dir / "trajectory.csv", scenario.world.trajectory_every_ms)
+                state = world.start()
+                self._publish(state, trajectory)
+            commands = {}
+            self._build_all(0, state, np.arange(len(self.ids)))
+            for i, (handle, writer) in status_files.items():
+                writer.writerows(self.stacks[i].app.log_rows(0))
+            if world is not None and last > 0:
+                commands = {self.ids[i]: stack.command(state) for i, stack in enumerate(self.stacks)}
             started = time.monotonic()
-            try:
-                state = None
-                if scenario.world.kind != "none":
-                    from sumo_bridge.bridge import TrajectoryLog
-                    from sumo_bridge.world import make_world
-
-                    world = make_world(scenario.world_spec(), run_dir / "sumo")
-                    trajectory = TrajectoryLog(run_dir / "trajectory.csv", scenario.world.trajectory_every_ms)
-                    state = world.start()
-                    self._publish(state, trajectory)
-                commands = {}
-                built = {}
-                for v, stack in self.stacks.items():
-                    built[v] = self._build(v, 0, state, logs[v])
-                    if v in status_logs:
-                        status_logs[v].writerows(stack.app.log_rows(0))
-                    if world is not None and last > 0:
-                        commands[v] = stack.command(state)
-                started = time.monotonic()
-                for k in range(duration):
-                    t0 = time.perf_counter()
-                    positions, velocities = self._positions(k, state)
-                    following = state
-                    if world is not None and k < last:
-                        following = world.step(commands if k % period == 0 else {})
-                        commands = {}
-                        self._publish(following, trajectory)
-                    transmissions = {v: (tx, power) for v, tx in built.items() if tx is not None}
-                    if transmissions:
-                        occupancy.writerow([k, " ".join(str(v) for v in sorted(transmissions)), len(transmissions)])
-                    receptions = self.phy.receptions(k, transmissions, positions, velocities)
-                    deliver_k = k + 1 if k < last else k
-                    for v, stack in self.stacks.items():
-                        if k < last:
-                            built[v] = self._build(v, k + 1, following, logs[v])
-                        logs[v].writerows(stack.hear(k, receptions[v], deliver_k))
-                        if v in status_logs and k < last:
-                            status_logs[v].writerows(stack.app.log_rows(k + 1))
-                        if world is not None and k + 1 < last and (k + 1) % period == 0:
-                            commands[v] = stack.command(following)
-                    state = following
-                    self.cost_s += time.perf_counter() - t0
-                    self.completed = k + 1
-                    if self.completed % FLUSH_EVERY_MS == 0:
-                        for handle in handles:
-                            handle.flush()
-                    if progress is not None and self.completed % scenario.run.progress_every_ms == 0:
-                        progress(self.completed)
-            except KeyboardInterrupt:
-                code, message = 130, f"interrupted at subframe {self.completed}"
-            except Terminated:
-                code, message = 143, f"terminated (SIGTERM) at subframe {self.completed}"
-            except Exception as exc:  # a crash still leaves the results of what was done
-                traceback.print_exc()
-                code, message = 1, f"crashed at subframe {self.completed}: {exc!r}"
-            finally:
-                if signals is not None:
-                    signals.stopping()  # from here a signal no longer cuts the results off
-                self.loop_s = time.monotonic() - started
-                for v in self.ids:
-                    logs[v].writerow(end_row(self.completed))
-                if trajectory is not None:
-                    trajectory.close()
-                if world is not None:
-                    world.close()
-        for v, stack in self.stacks.items():
+            for k in range(duration):
+                t0 = time.perf_counter()
+                positions, velocities = self._positions(k, state)
+                following = state
+                if world is not None and k < last:
+                    following = world.step(commands if k % period == 0 else {})
+                    commands = {}
+                    self._publish(following, trajectory)
+                sending = [i for i, b in enumerate(self.built) if b is not None]
+                if sending:
+                    occupancy.writerow([k, " ".join(str(self.ids[i]) for i in sending), len(sending)])
+                power = scenario.radio.tx_power_dbm
+                outcome = self.phy.receptions(k, {self.ids[i]: (self.built[i][0], power) for i in sending},
+                                              positions, velocities)
+                packets = {i: self.built[i][1] for i in sending}
+                if k < last:  # TX_{k+1} before RX_k is heard, as in a vehicle process
+                    self.built = [None] * len(self.ids)
+                    due = self.batch[self.wake[self.batch] == k + 1] if self.batch.size else self.batch
+                    self._build_all(k + 1, following, np.concatenate([np.array(self.single, np.int64), due]))
+                deliver_k = k + 1 if k < last else k
+                for i in self.single:
+                    stack = self.stacks[i]
+                    self.logs[i].lines.extend(log_line(r) for r in stack.hear(k, outcome.reception(i), deliver_k))
+                    if i in status_files and k < last:
+                        status_files[i][1].writerows(stack.app.log_rows(k + 1))
+                    if world is not None and k + 1 < last and (k + 1) % period == 0:
+                        commands[self.ids[i]] = stack.command(following)
+                if self.batch.size:
+                    self._hear_batch(k, outcome, packets)
+                    if world is not None and k + 1 < last and (k + 1) % period == 0:
+                        commands.update({self.ids[i]: self.stacks[i].command(following) for i in self.batch})
+                state = following
+                self.cost_s += time.perf_counter() - t0
+                self.completed = k + 1
+                if self.completed % FLUSH_EVERY_MS == 0:
+                    self._flush(status_files, occupancy_file)
+                if progress is not None and self.completed % scenario.run.progress_every_ms == 0:
+                    progress(self.completed)
+        except KeyboardInterrupt:
+            code, message = 130, f"interrupted at subframe {self.completed}"
+        except Terminated:
+            code, message = 143, f"terminated (SIGTERM) at subframe {self.completed}"
+        except Exception as exc:  # a crash still leaves the results of what was done
+            traceback.print_exc()
+            code, message = 1, f"crashed at subframe {self.completed}: {exc!r}"
+        finally:
+            if signals is not None:
+                signals.stopping()  # from here a signal no longer cuts the results off
+            self.loop_s = time.monotonic() - started
+            for log in self.logs:
+                log.lines.append(log_line(end_row(self.completed)))
+            self._flush(status_files, occupancy_file)
+            for log in self.logs:
+                log.handle.close()
+            for handle, _ in status_files.values():
+                handle.close()
+            occupancy_file.close()
+            if trajectory is not None:
+                trajectory.close()
+            if world is not None:
+                world.close()
+        for i, stack in enumerate(self.stacks):
             summary = stack.summary(self.completed)
             if summary is not None:
-                (run_dir / f"app-{v}.json").write_text(json.dumps(summary, indent=2))
+                (run_dir / f"app-{self.ids[i]}.json").write_text(json.dumps(summary, indent=2))
         return code, message
 
-    def _build(self, v: int, k: int, state, log):
-        """Vehicle v's TX_k (a SidelinkTransmission or None), its tx row logged."""
-        tx, packet = self.stacks[v].next_transmission(k, state)
-        if packet is not None:
-            log.writerow(tx_row(k, packet))
-        return tx
+    def _build_all(self, k: int, state, vehicles) -> None:
+        """TX_k of these vehicles (scenario order), their tx rows logged, and the next subframe each of
+        the batched ones needs building again."""
+        for i in np.sort(vehicles).tolist():
+            stack = self.stacks[i]
+            tx, packet = stack.next_transmission(k, state)
+            if packet is not None:
+                self.built[i] = (tx, packet)
+                self.logs[i].lines.append(log_line(tx_row(k, packet)))
+            wake = stack.wakeup(k + 1)
+            self.wake[i] = _NEVER if wake is None else wake
+
+    def _hear_batch(self, k: int, outcome, packets: dict) -> None:
+        """What VehicleStack.hear does, for all the batched vehicles of subframe k at once: the CBR row,
+        the MAC's sensing, a row per decoded SCI."""
+        if k % CBR_EVERY_MS == 0 and k:  # over subframes k-100 .. k-1, before k's sensing
+            for i in self.batch_mac.tolist():
+                cbr = self.stacks[i].mac.channel_busy_ratio(k)
+                self.logs[i].lines.append(log_line(dict(subframe=k, event="cbr",
+                                                        cbr="" if cbr != cbr else f"{cbr:.4f}")))
+        in_batch = np.zeros(len(self.ids), bool)
+        in_batch[self.batch] = True
+        column_batch = in_batch[outcome.receivers]
+        keep = column_batch[outcome.rx] if outcome.rx.size else np.zeros(0, bool)
+        rx, tx, ok, rsrp = outcome.rx[keep], outcome.tx[keep], outcome.crc_ok[keep], outcome.rsrp_mw[keep]
+        rsrp_dbm = [rsrp_to_dbm(p) for p in rsrp.tolist()]
+        if self.batch_mac.size:
+            has_mac = np.zeros(len(self.ids), bool)
+            has_mac[self.batch_mac] = True
+            listening = column_batch & has_mac[outcome.receivers]
+            # As sensing_report and SpsMac.observe take it: S-RSSI through dBm, SCIs by their first subchannel.
+            s_rssi_mw = 10.0 ** ((10 * np.log10(np.maximum(outcome.s_rssi_mw[listening], 1e-30))) / 10.0)
+            sci = has_mac[outcome.receivers[rx]]
+            on_air = outcome.on_air
+            record_sensing(self.buffers, outcome.receivers[listening], k, s_rssi_mw, (
+                outcome.receivers[rx[sci]], [on_air[t][1].subchannel for t in tx[sci].tolist()],
+                [outcome.layouts[t][3] for t in tx[sci].tolist()],
+                [on_air[t][1].sci.reservation_ms for t in tx[sci].tolist()], np.array(rsrp_dbm)[sci]))
+        receivers = outcome.receivers
+        for c, t, passed, dbm in zip(rx.tolist(), tx.tolist(), ok.tolist(), rsrp_dbm):
+            sender = outcome.on_air[t][0]
+            packet = packets[sender]
+            if passed:
+                line = (f"{k},rx,{self.ids[sender]},{packet.seq},{packet.subchannel},{packet.created_subframe},"
+                        f"{dbm:.1f},{packet.n_subchannels},\r\n")
+            else:
+                line = f"{k},pssch_crc_fail,,,{packet.subchannel},,{dbm:.1f},,\r\n"
+            self.logs[receivers[c]].lines.append(line)
+
+    def _flush(self, status_files, occupancy_file) -> None:
+        for log in self.logs:
+            log.flush()
+        for handle, _ in status_files.values():
+            handle.flush()
+        occupancy_file.flush()
 
     def _publish(self, state, trajectory) -> None:
         trajectory.write(state)
@@ -188,13 +278,12 @@ class SystemLevel:
         }
 
 
-def run_system(scenario: Scenario, run_dir: Path, progress=None):
-    """`hil run` of a phy = "abstract" scenario: the run directory, metrics and plots; a launcher.RunOutcome."""
+def run_system(scenario: Scenario, run_dir: Path, progress=None, batched: bool = True) -> RunOutcome:
+    """`hil run` of a phy = "abstract" scenario: the run directory, metrics and plots."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "scenario.json").write_text(json.dumps(scenario.to_dict(), indent=2))
-    system = SystemLevel(scenario, run_dir)
-
+    system = SystemLevel(scenario, run_dir, batched)
     with RunSignals() as signals:  # a signal after the loop no longer interrupts the writing of the results
         code, message = system.run(progress, signals)
         path = run_dir / "system.json"

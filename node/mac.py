@@ -155,6 +155,48 @@ class MacStats:
     dropped: int = 0  # packets that missed their deadline (only if grant() skipped subframes)
 
 
+@dataclass(frozen=True)
+class SensingBuffers:
+    """What the MAC remembers of its sensing window (36.213 §14.1.1.6 step 2): ring buffers, row k % w,
+    a row holding subframe k's sensing only if its sensed_k is k (-1: never). The leading axis is one
+    per vehicle: a lone SpsMac has its own (1, ...) buffers, the system level keeps every vehicle's in
+    one array and writes a subframe's sensing for all of them at once (`record_sensing`)."""
+
+    sensed_k: np.ndarray  # (V, w) int64: the subframe a row's sensing is of
+    tx_k: np.ndarray  # (V, w) int64: the subframe a row's own transmission was in
+    rssi_mw: np.ndarray  # (V, w, n_subchannels) S-RSSI, linear
+    sci_len: np.ndarray  # (V, w, n_subchannels) L_subCH of an SCI starting in the subchannel, 0 = none
+    sci_rsv: np.ndarray  # (V, w, n_subchannels) its reservation (ms)
+    sci_rsrp: np.ndarray  # (V, w, n_subchannels) its PSSCH-RSRP (dBm)
+
+    @classmethod
+    def empty(cls, n_vehicles: int, window_ms: int, n_subchannels: int) -> "SensingBuffers":
+        shape = (n_vehicles, window_ms, n_subchannels)
+        return cls(np.full(shape[:2], -1, np.int64), np.full(shape[:2], -1, np.int64), np.zeros(shape),
+                   np.zeros(shape, np.int64), np.zeros(shape, np.int64), np.full(shape, -np.inf))
+
+
+def record_sensing(buffers: SensingBuffers, vehicles, k: int, s_rssi_mw, scis=None) -> None:
+    """Subframe k's sensing of `vehicles` (indices into the buffers' first axis): S-RSSI per subchannel
+    (len(vehicles), n_subchannels) in mW and the SCIs they decoded, scis = (vehicle, subchannel, L_subCH,
+    reservation_ms, pssch_rsrp_dbm) arrays. A vehicle that transmitted in k senses nothing (half duplex)."""
+    row = k % buffers.sensed_k.shape[1]
+    vehicles = np.asarray(vehicles, dtype=np.int64)
+    listening = buffers.tx_k[vehicles, row] != k
+    v = vehicles[listening]
+    buffers.sensed_k[v, row] = k
+    buffers.rssi_mw[v, row] = np.asarray(s_rssi_mw, float)[listening]
+    buffers.sci_len[v, row] = 0
+    if scis is None or not len(scis[0]):
+        return
+    vehicle, subchannel, length, reservation, rsrp = (np.asarray(a) for a in scis)
+    ok = buffers.tx_k[vehicle, row] != k
+    vehicle, subchannel = vehicle[ok], subchannel[ok]
+    buffers.sci_len[vehicle, row, subchannel] = length[ok]
+    buffers.sci_rsv[vehicle, row, subchannel] = reservation[ok]
+    buffers.sci_rsrp[vehicle, row, subchannel] = rsrp[ok]
+
+
 def sensing_report(reception) -> tuple[np.ndarray, list[tuple[int, int, int, int, float]]]:
     """(S-RSSI per subchannel in dBm, SCIs) of a radio.sidelink.receiver.SubframeReception, whose powers
     are linear in |sample|^2 = mW; for `SpsMac.observe(k, *sensing_report(reception))`."""
@@ -167,7 +209,8 @@ def sensing_report(reception) -> tuple[np.ndarray, list[tuple[int, int, int, int
 class SpsMac:
     """Sensing-based SPS of one vehicle (36.213 §14.1.1.6, 36.321 §5.14.1.1); randomness from one seed."""
 
-    def __init__(self, config: MacConfig, n_subchannels: int, rng_seed: int):
+    def __init__(self, config: MacConfig, n_subchannels: int, rng_seed: int,
+                 buffers: SensingBuffers | None = None, index: int = 0):
         if n_subchannels < config.subchannels_per_tx:
             raise ValueError(f"n_subchannels {n_subchannels} is below MacConfig.subchannels_per_tx "
                              f"{config.subchannels_per_tx}")
@@ -176,13 +219,16 @@ class SpsMac:
         self.stats = MacStats()
         self._rng = np.random.default_rng(rng_seed)
         w = config.sensing_window_ms
-        # Ring buffers over the sensing window, row k % w; a row is valid only if its *_k entry is k.
-        self._sensed_k = np.full(w, -1, dtype=np.int64)
-        self._tx_k = np.full(w, -1, dtype=np.int64)
-        self._rssi_mw = np.zeros((w, n_subchannels))
-        self._sci_len = np.zeros((w, n_subchannels), dtype=np.int64)  # 0: no SCI starts in this subchannel
-        self._sci_rsv = np.zeros((w, n_subchannels), dtype=np.int64)
-        self._sci_rsrp = np.full((w, n_subchannels), -np.inf)
+        # The sensing window's ring buffers (SensingBuffers): this vehicle's own, or its row of shared ones.
+        if buffers is None:
+            buffers, index = SensingBuffers.empty(1, w, n_subchannels), 0
+        if buffers.rssi_mw.shape[1:] != (w, n_subchannels):
+            raise ValueError(f"buffers hold {buffers.rssi_mw.shape[1:]} (window, subchannels), the MAC needs "
+                             f"({w}, {n_subchannels})")
+        self.buffers, self.index = buffers, index
+        self._sensed_k, self._tx_k = buffers.sensed_k[index], buffers.tx_k[index]
+        self._rssi_mw, self._sci_len = buffers.rssi_mw[index], buffers.sci_len[index]
+        self._sci_rsv, self._sci_rsrp = buffers.sci_rsv[index], buffers.sci_rsrp[index]
         self._step = config.rri_ms  # P'_rsvp_TX (P_step = 100)
         self._next: int | None = None  # next reserved subframe of the configured grant
         self._subchannel = 0
@@ -196,21 +242,17 @@ class SpsMac:
     def observe(self, k: int, s_rssi_dbm, scis: Iterable[tuple[int, int, int, int, float]] = ()) -> None:
         """Record subframe k's S-RSSI per subchannel (dBm) and decoded SCIs (subchannel, n_subchannels,
         reservation_ms, priority, pssch_rsrp_dbm). Ignored for a subframe we transmitted in (half duplex)."""
-        row = k % self.config.sensing_window_ms
-        if self._tx_k[row] == k:
-            return
         s = np.asarray(s_rssi_dbm, dtype=float)
         if s.shape != (self.n_subchannels,):
             raise ValueError(f"s_rssi_dbm must have {self.n_subchannels} entries, got shape {s.shape}")
-        self._sensed_k[row] = k
-        self._rssi_mw[row] = 10.0 ** (s / 10.0)
-        self._sci_len[row] = 0
-        for subchannel, length, reservation_ms, _priority, rsrp_dbm in scis:  # one Th for every priority
+        scis = list(scis)
+        for subchannel, length, _reservation_ms, _priority, _rsrp_dbm in scis:  # one Th for every priority
             if not (0 <= subchannel and length >= 1 and subchannel + length <= self.n_subchannels):
                 raise ValueError(f"SCI allocation {subchannel}+{length} is outside {self.n_subchannels} subchannels")
-            self._sci_len[row, subchannel] = length
-            self._sci_rsv[row, subchannel] = reservation_ms
-            self._sci_rsrp[row, subchannel] = rsrp_dbm
+        columns = tuple(zip(*scis)) if scis else None
+        record_sensing(self.buffers, [self.index], k, 10.0 ** (s[None, :] / 10.0),
+                       None if columns is None else ([self.index] * len(scis), columns[0], columns[1], columns[2],
+                                                     columns[4]))
 
     def channel_busy_ratio(self, k: int) -> float:
         """CBR at subframe k (36.214 §5.1.30): the share of the pool's subchannels whose S-RSSI exceeded
@@ -270,6 +312,14 @@ class SpsMac:
             row = k % cfg.sensing_window_ms
             self._tx_k[row], self._sensed_k[row] = k, -1
         return out
+
+    def next_event(self, k: int) -> int | None:
+        """The first subframe >= k at which `grant` acts without a new packet (a reserved subframe, a
+        one-shot's); None: none. grant(k', None) for any k' before it changes nothing that a later call
+        would not see the same way (a late reserved subframe is caught up, a lapsed packet dropped), so
+        a caller with no packet may skip to it."""
+        events = [e for e in (self._next, self._one_shot[0] if self._one_shot else None) if e is not None]
+        return max(min(events), k) if events else None
 
     def _use_reservation(self, k: int) -> Grant:
         """Transmit on the configured grant; counter and keep/reselect per 36.321 §5.14.1.1."""

@@ -10,6 +10,7 @@ periodic generator (node.traffic: its own subchannel, or through the MAC with tr
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 
 import numpy as np
@@ -23,13 +24,25 @@ from radio.sidelink import pssch
 from radio.sidelink.transmitter import SidelinkTransmission, make_transmission
 from sumo_bridge.protocol import WorldState
 
-__all__ = ["VehicleStack", "LOG_FIELDS", "STATUS_FIELDS", "CBR_EVERY_MS", "tx_row", "end_row"]
+__all__ = ["VehicleStack", "LOG_FIELDS", "STATUS_FIELDS", "CBR_EVERY_MS", "tx_row", "end_row", "log_line",
+           "rsrp_to_dbm"]
 
 CBR_EVERY_MS = 100  # a vehicle with a MAC logs its channel busy ratio this often (a "cbr" row)
 
 # vehicle-<id>.csv: one row per event; status-<id>.csv (with an application): the statuses every ms.
 LOG_FIELDS = ("subframe", "event", "peer", "seq", "subchannel", "created_subframe", "rsrp_dbm", "n_subchannels", "cbr")
 STATUS_FIELDS = ("k", "vehicle", "d_m", "v_mps", "a_mps2", "d_hat_m", "v_hat_mps", "sent")
+
+
+def rsrp_to_dbm(rsrp_mw: float) -> float:
+    """A log's PSSCH-RSRP in dBm (-inf for none measured)."""
+    return 10 * math.log10(rsrp_mw) if rsrp_mw > 0 else -math.inf
+
+
+def log_line(row: dict) -> str:
+    """One vehicle-log row as csv.DictWriter writes it (LOG_FIELDS order, missing fields empty, \\r\\n):
+    the system level formats many rows at once without the csv module."""
+    return ",".join(str(row.get(name, "")) for name in LOG_FIELDS) + "\r\n"
 
 
 def tx_row(subframe: int, packet: Packet) -> dict:
@@ -46,7 +59,9 @@ def end_row(completed: int) -> dict:
 class VehicleStack:
     """Traffic or application, outbox and MAC of one vehicle; deterministic for config.seed."""
 
-    def __init__(self, config: NodeConfig):
+    def __init__(self, config: NodeConfig, sensing: tuple | None = None):
+        """sensing: (node.mac.SensingBuffers, row) to keep the MAC's sensing window in shared buffers
+        (the system level's, one row per vehicle); None: the MAC's own."""
         self.config = config
         self.pool = config.pool
         self.traffic = PeriodicTraffic(config.node_id, config.traffic, self.pool.n_subchannels, config.seed,
@@ -55,7 +70,9 @@ class VehicleStack:
         self.app = self.mac = self.outbox = None
         self._waiting: Packet | None = None  # a generator packet the MAC has not granted yet
         if config.app is not None or config.traffic.scheduler == "mac":
-            self.mac = SpsMac(config.mac, self.pool.n_subchannels, config.seed * 65536 + config.node_id)
+            buffers, row = sensing if sensing is not None else (None, 0)
+            self.mac = SpsMac(config.mac, self.pool.n_subchannels, config.seed * 65536 + config.node_id,
+                              buffers, row)
         if config.app is not None:
             self.app = VehicleApp(config.app, config.node_id, config.seed)
             fmt = pssch.PsschFormat.from_mcs(config.traffic.mcs, self.pool.pssch_n_prb(config.mac.subchannels_per_tx),
@@ -84,6 +101,20 @@ class VehicleStack:
                                reservation_ms=grant.reservation_ms if grant else 0,
                                pscch_cyclic_shift=int(self._cyclic_shifts.choice((0, 3, 6, 9))))
         return tx, packet
+
+    def wakeup(self, k: int) -> int | None:
+        """The first subframe >= k for which `next_transmission` can do anything (None: never): every
+        one with an application (it steps each ms); else the traffic's next packet or the MAC's next
+        reserved or one-shot subframe. Skipping the calls in between changes nothing."""
+        if self.app is not None:
+            return k
+        due = self.traffic.next_due(k)
+        if self.mac is None:
+            return due
+        event = self.mac.next_event(k)
+        if self._waiting is not None and event is None:
+            return k  # a packet waits for a grant the MAC has not found yet: ask every subframe
+        return min((e for e in (due, event) if e is not None), default=None)
 
     def _scheduled_packet(self, k: int):
         """(packet, grant) or (None, None): the generator's packet waits for the subframe and
@@ -167,7 +198,7 @@ class VehicleStack:
         if self.app is not None:
             self.deliver(subframe if deliver_k is None else deliver_k, reception)
         for d in reception.decoded:
-            rsrp_dbm = 10 * np.log10(d.pssch_rsrp) if d.pssch_rsrp > 0 else float("-inf")
+            rsrp_dbm = rsrp_to_dbm(d.pssch_rsrp)
             if d.transport_block is None:
                 rows.append(dict(subframe=subframe, event="pssch_crc_fail", peer="", seq="", subchannel=d.subchannel,
                                  created_subframe="", rsrp_dbm=f"{rsrp_dbm:.1f}"))

@@ -83,6 +83,15 @@ class PeriodicTraffic:
         self.offset_ms = int(self._rng.integers(traffic.period_ms)) if traffic.offset_ms < 0 else traffic.offset_ms
         self._seq = 0
 
+    def next_due(self, subframe: int) -> int | None:
+        """The first subframe >= `subframe` with a packet to put on air (None: never); `due` of any
+        subframe before it returns None and changes nothing, so a caller may skip to it."""
+        if not self.config.enabled:
+            return None
+        created = max(subframe - self.latency_ms, self.offset_ms)
+        period = self.config.period_ms
+        return self.offset_ms + -(-(created - self.offset_ms) // period) * period + self.latency_ms
+
     def due(self, subframe: int) -> Packet | None:
         """The packet to put on air in `subframe`, if any."""
         created = subframe - self.latency_ms

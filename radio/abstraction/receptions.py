@@ -96,28 +96,21 @@ class SubframeAbstraction:
         steering = np.exp(-2j * np.pi * tau[:, None] * self._rb_hz[None, :])  # (taps, RB)
         return np.abs(g.T @ steering) ** 2
 
-    def _audible(self, power_mw: np.ndarray) -> np.ndarray:
-        """(T, R) bool: the links each receiver hears (scene.audible, column by column)."""
-        heard = np.zeros(power_mw.shape, bool)
-        for c in range(power_mw.shape[1]):
-            heard[self.scene.audible(power_mw[:, c]), c] = True
-        return heard
-
-    def receptions(self, subframe: int, transmissions: dict, positions, velocities=None) -> dict:
-        """{node id: SubframeReception, or None for a transmitter} of subframe k; all receivers at once."""
+    def receptions(self, subframe: int, transmissions: dict, positions, velocities=None) -> "SubframeOutcome":
+        """What every node heard in subframe k from {node id: (SidelinkTransmission, tx_power_dbm)}; all
+        receivers at once."""
         scene = self.scene
         pos = scene.check_positions(positions)
         scene.observe_velocities(velocities)
         on_air = sorted((scene.index[node], tx, float(power)) for node, (tx, power) in transmissions.items())
-        transmitting = [t[0] for t in on_air]
+        transmitting = np.array([t[0] for t in on_air], np.int64)
         receivers = scene.receivers(transmitting)
-        out = {scene.ids[i]: None for i in transmitting}
         self.last_active_links = 0
+        outcome = SubframeOutcome(self, on_air, receivers)
         if not on_air or not receivers.size:
-            out.update({scene.ids[j]: self._noise_floor for j in receivers})
-            return out
+            return outcome
         budget = scene.budget(pos, transmitting, receivers, [t[2] for t in on_air])
-        heard = self._audible(budget.power_mw)  # (T, R)
+        heard = scene.heard(budget.power_mw)  # (T, R)
         self.last_active_links = int(heard.sum())
         layouts = [self._layout(t[1]) for t in on_air]
         share = np.stack([layout[0] for layout in layouts])  # (T, RB) power per RE over the transmit power
@@ -128,9 +121,9 @@ class SubframeAbstraction:
             for t, c in zip(*np.nonzero(heard)):
                 power[t, c] *= self._rb_gains(on_air[t][0], receivers[c], subframe)
         total = power.sum(axis=0) + self.noise_re_mw  # (R, instants, RB)
-        decoded: list[list] = [[] for _ in receivers]
+        found = []  # (receiver column, transmission, CRC passed, PSSCH-RSRP) per decoded SCI
         for t, (_, tx, _) in enumerate(on_air):
-            _, pscch_rbs, pssch_rbs, n_subchannels, fmt = layouts[t]
+            _, pscch_rbs, pssch_rbs, _, fmt = layouts[t]
             sinr = power[t] / (total - power[t])  # (R, instants, RB)
             rows = np.flatnonzero(heard[t])
             n = rows.size
@@ -144,15 +137,58 @@ class SubframeAbstraction:
                 sinr[rows][:, :, pssch_rbs].reshape(n, -1), BITS_PER_SYMBOL[fmt.scheme]))
             crc_ok = self._rng.random(n) >= bler
             rsrp = power[t][rows][:, :, pssch_rbs].reshape(n, -1).mean(axis=1)
-            for c, ok, p in zip(rows.tolist(), crc_ok.tolist(), rsrp.tolist()):
-                decoded[c].append(DecodedTransmission(tx.subchannel, n_subchannels, tx.sci,
-                                                      tx.transport_block if ok else None, p, tx.pscch_cyclic_shift))
+            found.append((rows, np.full(n, t), crc_ok, rsrp))
         mean_total = total.mean(axis=1)  # (R, RB)
-        s_rssi = np.stack([mean_total[:, rbs].sum(axis=1) for rbs in self._subchannel_rbs], axis=1) * SUBCARRIERS_PER_RB
-        for c, j in enumerate(receivers):
-            if not heard[:, c].any():
-                out[scene.ids[j]] = self._noise_floor  # IDLE, as the emulator answers
-                continue
-            found = sorted(decoded[c], key=lambda d: d.subchannel)  # the IQ receiver reports in subchannel order
-            out[scene.ids[j]] = SubframeReception(found, s_rssi[c])
-        return out
+        outcome.s_rssi_mw = np.stack([mean_total[:, rbs].sum(axis=1) for rbs in self._subchannel_rbs],
+                                     axis=1) * SUBCARRIERS_PER_RB
+        outcome.idle = ~heard.any(axis=0)  # nobody heard: the emulator answers IDLE
+        outcome.s_rssi_mw[outcome.idle] = self._noise_floor.s_rssi
+        if found:
+            rx, t, ok, rsrp = (np.concatenate(a) for a in zip(*found))
+            sub = np.array([on_air[i][1].subchannel for i in t.tolist()])
+            # Per receiver by subchannel; of two SCIs decoded on one subchannel only the stronger counts,
+            # as the IQ receiver decodes one PSCCH per subchannel (the best cyclic shift).
+            order = np.lexsort((-rsrp, sub, rx))
+            rx, t, ok, rsrp, sub = rx[order], t[order], ok[order], rsrp[order], sub[order]
+            first = np.ones(rx.size, bool)
+            first[1:] = (rx[1:] != rx[:-1]) | (sub[1:] != sub[:-1])
+            outcome.rx, outcome.tx, outcome.crc_ok, outcome.rsrp_mw = rx[first], t[first], ok[first], rsrp[first]
+        outcome.layouts = layouts
+        return outcome
+
+
+class SubframeOutcome:
+    """One subframe's receptions as arrays (the system level writes the sensing and the logs of many
+    receivers at once), and each receiver's SubframeReception on demand (for a vehicle stack).
+
+    receivers: node indices that could listen (not transmitting); idle, s_rssi_mw: per receiver;
+    rx, tx, crc_ok, rsrp_mw: one entry per SCI decoded (receiver column, index into `on_air`, whether the
+    PSSCH passed its CRC, PSSCH-RSRP per RE), grouped by receiver in subchannel order."""
+
+    def __init__(self, abstraction: SubframeAbstraction, on_air: list, receivers: np.ndarray):
+        self.on_air = on_air  # [(node index, SidelinkTransmission, tx_power_dbm)], node order
+        self.receivers = receivers
+        n = receivers.size
+        self.idle = np.ones(n, bool)
+        self.s_rssi_mw = np.tile(abstraction._noise_floor.s_rssi, (n, 1))
+        self.rx = self.tx = np.zeros(0, np.int64)
+        self.crc_ok = np.zeros(0, bool)
+        self.rsrp_mw = np.zeros(0)
+        self.layouts = []
+        self._noise_floor = abstraction._noise_floor
+        self._column = {int(j): c for c, j in enumerate(receivers)}
+
+    def reception(self, node_index: int) -> SubframeReception | None:
+        """What one node received (None: it transmitted, half duplex), as the IQ receiver reports it."""
+        c = self._column.get(node_index)
+        if c is None:
+            return None
+        if self.idle[c]:
+            return self._noise_floor
+        lo, hi = np.searchsorted(self.rx, [c, c + 1])
+        decoded = []
+        for t, ok, rsrp in zip(self.tx[lo:hi].tolist(), self.crc_ok[lo:hi].tolist(), self.rsrp_mw[lo:hi].tolist()):
+            tx = self.on_air[t][1]
+            decoded.append(DecodedTransmission(tx.subchannel, self.layouts[t][3], tx.sci,
+                                               tx.transport_block if ok else None, rsrp, tx.pscch_cyclic_shift))
+        return SubframeReception(decoded, self.s_rssi_mw[c])

@@ -169,12 +169,18 @@ class ChannelScene:
         power_mw = dbm_to_mw(np.asarray(tx_power_dbm, float)[:, None] - loss_db)
         return LinkBudget(tx, rx, distance, loss_db, power_mw)
 
+    def heard(self, power_mw: np.ndarray) -> np.ndarray:
+        """(T, R) bool of (T, R) received powers: the links each receiver (column) hears. From the weakest
+        up, a receiver's links are left out while their sum stays SKIP_BELOW_NOISE_DB below the noise."""
+        order = np.argsort(power_mw, axis=0, kind="stable")
+        skipped = np.cumsum(np.take_along_axis(power_mw, order, axis=0), axis=0) <= self._skip_mw
+        out = np.empty(power_mw.shape, bool)
+        np.put_along_axis(out, order, ~skipped, axis=0)
+        return out
+
     def audible(self, power_mw: np.ndarray) -> np.ndarray:
-        """Rows of one receiver's column of received powers that it hears, in row order: from the weakest
-        up, links are left out while their sum stays SKIP_BELOW_NOISE_DB below the noise."""
-        order = np.argsort(power_mw, kind="stable")
-        skipped = np.cumsum(power_mw[order]) <= self._skip_mw
-        return np.sort(order[~skipped])
+        """Rows of one receiver's column of received powers that it hears, in row order (`heard`)."""
+        return np.flatnonzero(self.heard(power_mw[:, None])[:, 0])
 
     def delay_samples(self, distance_m: np.ndarray) -> np.ndarray:
         """Propagation delay d / c in samples (zeros without propagation_delay)."""
