@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import os
 import time
 import traceback
@@ -44,7 +43,7 @@ import numpy as np
 from hil.launcher import RunOutcome, RunSignals, Terminated, write_results
 from hil.scenario import Scenario
 from node.mac import SensingBuffers, record_sensing
-from node.stack import (CBR_EVERY_MS, LOG_FIELDS, STATUS_FIELDS, VehicleStack, end_row, log_line, rsrp_to_dbm,
+from node.stack import (CBR_EVERY_MS, LOG_FIELDS, STATUS_FIELDS, VehicleStack, end_row, log_line, rsrp_texts,
                         tx_row)
 from radio.abstraction.receptions import SubframeAbstraction
 from radio.channel.scene import ChannelScene
@@ -54,6 +53,12 @@ __all__ = ["SystemLevel", "run_system"]
 
 FLUSH_EVERY_MS = 100
 _NEVER = np.iinfo(np.int64).max
+
+
+def _through_dbm(s_rssi_mw: np.ndarray) -> np.ndarray:
+    """S-RSSI (mW) as a MAC records it from a receiver's report: to dBm (sensing_report) and back
+    (SpsMac.observe), so a batched vehicle's sensing is bit for bit what its own observe would keep."""
+    return 10.0 ** ((10 * np.log10(np.maximum(s_rssi_mw, 1e-30))) / 10.0)
 
 
 class _Log:
@@ -87,6 +92,10 @@ class SystemLevel:
         self.batch = np.array([i for i, s in enumerate(self.stacks) if batched and s.app is None], np.int64)
         self.single = [i for i, s in enumerate(self.stacks) if not (batched and s.app is None)]
         self.batch_mac = np.array([i for i in self.batch if self.stacks[i].mac is not None], np.int64)
+        self._in_batch = np.zeros(len(self.ids), bool)
+        self._in_batch[self.batch] = True
+        self._has_mac = np.zeros(len(self.ids), bool)
+        self._has_mac[self.batch_mac] = True
         self._velocities = np.array([v.velocity_mps for v in scenario.vehicles], float)
         self.completed = 0
         self.cost_s = 0.0
@@ -227,34 +236,33 @@ class SystemLevel:
                 cbr = self.stacks[i].mac.channel_busy_ratio(k)
                 self.logs[i].lines.append(log_line(dict(subframe=k, event="cbr",
                                                         cbr="" if cbr != cbr else f"{cbr:.4f}")))
-        in_batch = np.zeros(len(self.ids), bool)
-        in_batch[self.batch] = True
-        column_batch = in_batch[outcome.receivers]
+        column_batch = self._in_batch[outcome.receivers]
         keep = column_batch[outcome.rx] if outcome.rx.size else np.zeros(0, bool)
         rx, tx, ok, rsrp = outcome.rx[keep], outcome.tx[keep], outcome.crc_ok[keep], outcome.rsrp_mw[keep]
-        rsrp_dbm = [rsrp_to_dbm(p) for p in rsrp.tolist()]
+        with np.errstate(divide="ignore"):
+            rsrp_dbm = np.where(rsrp > 0, 10 * np.log10(rsrp), -np.inf)
         if self.batch_mac.size:
-            has_mac = np.zeros(len(self.ids), bool)
-            has_mac[self.batch_mac] = True
+            has_mac = self._has_mac
             listening = column_batch & has_mac[outcome.receivers]
             # As sensing_report and SpsMac.observe take it: S-RSSI through dBm, SCIs by their first subchannel.
-            s_rssi_mw = 10.0 ** ((10 * np.log10(np.maximum(outcome.s_rssi_mw[listening], 1e-30))) / 10.0)
+            s_rssi_mw = _through_dbm(outcome.s_rssi_mw[listening])
             sci = has_mac[outcome.receivers[rx]]
             on_air = outcome.on_air
             record_sensing(self.buffers, outcome.receivers[listening], k, s_rssi_mw, (
                 outcome.receivers[rx[sci]], [on_air[t][1].subchannel for t in tx[sci].tolist()],
                 [outcome.layouts[t][3] for t in tx[sci].tolist()],
-                [on_air[t][1].sci.reservation_ms for t in tx[sci].tolist()], np.array(rsrp_dbm)[sci]))
-        receivers = outcome.receivers
-        for c, t, passed, dbm in zip(rx.tolist(), tx.tolist(), ok.tolist(), rsrp_dbm):
-            sender = outcome.on_air[t][0]
-            packet = packets[sender]
-            if passed:
-                line = (f"{k},rx,{self.ids[sender]},{packet.seq},{packet.subchannel},{packet.created_subframe},"
-                        f"{dbm:.1f},{packet.n_subchannels},\r\n")
-            else:
-                line = f"{k},pssch_crc_fail,,,{packet.subchannel},,{dbm:.1f},,\r\n"
-            self.logs[receivers[c]].lines.append(line)
+                [on_air[t][1].sci.reservation_ms for t in tx[sci].tolist()], rsrp_dbm[sci]))
+        # The rows VehicleStack.hear writes (log_line of its rx / pssch_crc_fail dicts), a transmission's
+        # fixed fields written once.
+        lines = []
+        for t, (sender, _, _) in enumerate(outcome.on_air):
+            p = packets[sender]
+            lines.append((f"{k},rx,{self.ids[sender]},{p.seq},{p.subchannel},{p.created_subframe},",
+                          f",{p.n_subchannels},\r\n", f"{k},pssch_crc_fail,,,{p.subchannel},,"))
+        logs = [self.logs[j].lines for j in outcome.receivers[rx].tolist()]
+        for log, t, passed, text in zip(logs, tx.tolist(), ok.tolist(), rsrp_texts(rsrp_dbm)):
+            head, tail, failed = lines[t]
+            log.append(head + text + tail if passed else failed + text + ",,\r\n")
 
     def _flush(self, status_files, occupancy_file) -> None:
         for log in self.logs:

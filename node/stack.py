@@ -25,7 +25,7 @@ from radio.sidelink.transmitter import SidelinkTransmission, make_transmission
 from sumo_bridge.protocol import WorldState
 
 __all__ = ["VehicleStack", "LOG_FIELDS", "STATUS_FIELDS", "CBR_EVERY_MS", "tx_row", "end_row", "log_line",
-           "rsrp_to_dbm"]
+           "rsrp_to_dbm", "rsrp_texts"]
 
 CBR_EVERY_MS = 100  # a vehicle with a MAC logs its channel busy ratio this often (a "cbr" row)
 
@@ -37,6 +37,22 @@ STATUS_FIELDS = ("k", "vehicle", "d_m", "v_mps", "a_mps2", "d_hat_m", "v_hat_mps
 def rsrp_to_dbm(rsrp_mw: float) -> float:
     """A log's PSSCH-RSRP in dBm (-inf for none measured)."""
     return 10 * math.log10(rsrp_mw) if rsrp_mw > 0 else -math.inf
+
+
+# "%.1f" of every tenth of a dB from -300.0 to +50.0 dBm: the system level writes ~10^5 RSRPs per
+# simulated second, and indexing these is ~20 times cheaper than formatting each.
+_RSRP_TENTHS = np.array([f"{t / 10:.1f}" for t in range(-3000, 501)], dtype=object)
+
+
+def rsrp_texts(rsrp_dbm: np.ndarray) -> list[str]:
+    """The log's text of PSSCH-RSRPs in dBm: one decimal, nearest tenth (-inf as "-inf")."""
+    dbm = np.asarray(rsrp_dbm, float)
+    tenths = np.rint(np.where(np.isfinite(dbm), dbm, 0.0) * 10.0)
+    inside = (tenths >= -3000) & (tenths <= 500) & np.isfinite(dbm)
+    out = _RSRP_TENTHS[np.where(inside, tenths + 3000, 0).astype(np.int64)]
+    for i in np.flatnonzero(~inside).tolist():
+        out[i] = f"{dbm[i]:.1f}"
+    return out.tolist()
 
 
 def log_line(row: dict) -> str:
@@ -198,17 +214,17 @@ class VehicleStack:
         if self.app is not None:
             self.deliver(subframe if deliver_k is None else deliver_k, reception)
         for d in reception.decoded:
-            rsrp_dbm = rsrp_to_dbm(d.pssch_rsrp)
+            rsrp_text = rsrp_texts([rsrp_to_dbm(d.pssch_rsrp)])[0]
             if d.transport_block is None:
                 rows.append(dict(subframe=subframe, event="pssch_crc_fail", peer="", seq="", subchannel=d.subchannel,
-                                 created_subframe="", rsrp_dbm=f"{rsrp_dbm:.1f}"))
+                                 created_subframe="", rsrp_dbm=rsrp_text))
                 continue
             origin = parse_payload(np.packbits(d.transport_block).tobytes())
             if origin is None:
                 continue  # a packet that is not ours: nothing to match it to
             sender, seq, created = origin
             rows.append(dict(subframe=subframe, event="rx", peer=sender, seq=seq, subchannel=d.subchannel,
-                             created_subframe=created, rsrp_dbm=f"{rsrp_dbm:.1f}", n_subchannels=d.n_subchannels))
+                             created_subframe=created, rsrp_dbm=rsrp_text, n_subchannels=d.n_subchannels))
         return rows
 
     def deliver(self, k: int, reception) -> None:

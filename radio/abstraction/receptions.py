@@ -17,9 +17,13 @@ waveforms is done here with powers per resource block (RB):
   other transmitter's power on that RB in that subframe (collisions happen where allocations overlap).
   In-band emission (leakage into RBs a transmitter does not occupy) is not modelled: a named
   simplification (the IQ level has it physically, through the SC-FDMA spectrum).
-- Decoding: the PSCCH by MIESM effective SINR over its 2 RBs and the PSCCH BLER table, then, if the
-  SCI got through, the PSSCH by MIESM over its RBs at its modulation and the PSSCH BLER table of its
-  (MCS, format, PRB count); each a Bernoulli draw from one seeded generator, in a fixed order.
+- On a fading link, its own inter-carrier interference joins the interference: the share of its power
+  the Doppler spread moves off each subcarrier (radio.abstraction.doppler, from the link's f_d).
+- Decoding: per instant, the SC-FDMA post-MMSE SINR of the allocation's RBs (the DFT spreading gives
+  every data symbol one SINR), then MIESM over the instants (radio.abstraction.mutual_information);
+  the PSCCH's at the PSSCH's power density through the PSCCH table, then, if the SCI got through, the
+  PSSCH's through the table of its (MCS, format, PRB count) (radio.abstraction.tables); each a
+  Bernoulli draw from one seeded generator, in a fixed order.
 - Measurements for the MAC's sensing, as SidelinkReceiver reports them: S-RSSI per subchannel (the
   power of every RE of the subchannel, noise included, 36.214 §5.1.28), PSSCH-RSRP of a decoded SCI
   (mean received power per PSSCH RE, noise excluded, §5.1.29); a receiver that hears nobody reports
@@ -29,6 +33,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from radio.abstraction.doppler import ici_power_fraction
+from radio.abstraction.mutual_information import pscch_effective_sinr_db, pssch_effective_sinr_db
+from radio.abstraction.tables import pscch_bler, pssch_bler
 from radio.channel.scene import ChannelScene
 from radio.modulation import BITS_PER_SYMBOL
 from radio.numerology import DMRS_SYMBOLS, SUBCARRIER_SPACING_HZ, SUBCARRIERS_PER_RB, Numerology
@@ -41,24 +48,17 @@ __all__ = ["SubframeAbstraction", "FADING_SYMBOLS", "ABSTRACTION_STREAM"]
 
 FADING_SYMBOLS = tuple(DMRS_SYMBOLS)
 ABSTRACTION_STREAM = 0x4142535452  # SeedSequence tag of the decoding draws
-PSCCH_BITS_PER_SYMBOL = BITS_PER_SYMBOL["QPSK"]  # the PSCCH is always QPSK (36.211 §9.4.2)
 
 
 class SubframeAbstraction:
     """Per subframe: {node id: (SidelinkTransmission, tx_power_dbm)} and positions in, every node's
     SubframeReception out (None for a node that transmitted: half duplex)."""
 
-    def __init__(self, scene: ChannelScene, pool: SubchannelConfig, numerology: Numerology,
-                 effective_sinr_db=None, pssch_bler=None, pscch_bler=None):
-        from radio import abstraction
-
+    def __init__(self, scene: ChannelScene, pool: SubchannelConfig, numerology: Numerology):
         self.scene = scene
         self.pool = pool
         self.numerology = numerology
         self.n_rb = numerology.n_rb
-        self.effective_sinr_db = effective_sinr_db or abstraction.effective_sinr_db
-        self.pssch_bler = pssch_bler or abstraction.pssch_bler
-        self.pscch_bler = pscch_bler or abstraction.pscch_bler
         self.noise_re_mw = scene.noise_mw / numerology.n_fft
         # RB centre frequencies (Hz) from the carrier centre; the half-subcarrier shift leaves |H|^2 alone.
         centre = (np.arange(self.n_rb) * SUBCARRIERS_PER_RB + SUBCARRIERS_PER_RB / 2 - numerology.n_subcarriers / 2)
@@ -73,9 +73,20 @@ class SubframeAbstraction:
                                           pool.subchannel_subcarriers(m).stop // SUBCARRIERS_PER_RB)
                                 for m in range(pool.n_subchannels)]
         self.last_active_links = 0
+        self._layouts: dict = {}
+        self._ici_share: dict = {}
+        self._quiet: SubframeOutcome | None = None  # the outcome of a subframe nobody transmits in
 
     def _layout(self, tx: SidelinkTransmission):
-        """(power share per RE per RB over the carrier (n_rb,), PSCCH RBs, PSSCH RBs, PSSCH format)."""
+        """(power share per RE per RB over the carrier (n_rb,), PSCCH RBs, PSSCH RBs, L_subCH, PSSCH
+        format) of a transmission; cached, since a vehicle sends the same allocation for seconds."""
+        key = (tx.subchannel, tx.sci.riv, tx.sci.mcs, tx.sci.transmission_format)
+        layout = self._layouts.get(key)
+        if layout is None:
+            layout = self._layouts[key] = self._make_layout(tx)
+        return layout
+
+    def _make_layout(self, tx: SidelinkTransmission):
         n_subchannels, fmt = pssch_format(self.pool, tx.sci)
         pscch_first = self.pool.pscch_first_prb(tx.subchannel)
         pssch_first = self.pool.pssch_first_prb(tx.subchannel, n_subchannels)
@@ -96,16 +107,29 @@ class SubframeAbstraction:
         steering = np.exp(-2j * np.pi * tau[:, None] * self._rb_hz[None, :])  # (taps, RB)
         return np.abs(g.T @ steering) ** 2
 
+    def _ici(self, i: int, j: int) -> float:
+        """The share of link i -> j's power its Doppler spread moves off each subcarrier (cached)."""
+        share = self._ici_share.get((i, j))
+        if share is None:
+            f = self.scene.fading(i, j)
+            share = self._ici_share[(i, j)] = float(ici_power_fraction(f.doppler_hz, f.doppler_spectrum,
+                                                                        f.v2v_speed_ratio))
+        return share
+
     def receptions(self, subframe: int, transmissions: dict, positions, velocities=None) -> "SubframeOutcome":
         """What every node heard in subframe k from {node id: (SidelinkTransmission, tx_power_dbm)}; all
         receivers at once."""
         scene = self.scene
-        pos = scene.check_positions(positions)
         scene.observe_velocities(velocities)
+        self.last_active_links = 0
+        if not transmissions:  # the air is quiet: every node hears the noise floor (and its positions are not needed)
+            if self._quiet is None:
+                self._quiet = SubframeOutcome(self, [], np.arange(len(scene.ids)))
+            return self._quiet
+        pos = scene.check_positions(positions)
         on_air = sorted((scene.index[node], tx, float(power)) for node, (tx, power) in transmissions.items())
         transmitting = np.array([t[0] for t in on_air], np.int64)
         receivers = scene.receivers(transmitting)
-        self.last_active_links = 0
         outcome = SubframeOutcome(self, on_air, receivers)
         if not on_air or not receivers.size:
             return outcome
@@ -116,25 +140,30 @@ class SubframeAbstraction:
         share = np.stack([layout[0] for layout in layouts])  # (T, RB) power per RE over the transmit power
         # Received power per RE, (T, R, instants, RB); without fading one instant says it all.
         power = (budget.power_mw * heard)[:, :, None, None] * share[:, None, None, :]
+        ici = np.zeros(heard.shape)
         if scene.spec.fading != "none":
             power = np.repeat(power, len(FADING_SYMBOLS), axis=2)
             for t, c in zip(*np.nonzero(heard)):
                 power[t, c] *= self._rb_gains(on_air[t][0], receivers[c], subframe)
+                ici[t, c] = self._ici(on_air[t][0], receivers[c])
         total = power.sum(axis=0) + self.noise_re_mw  # (R, instants, RB)
         found = []  # (receiver column, transmission, CRC passed, PSSCH-RSRP) per decoded SCI
         for t, (_, tx, _) in enumerate(on_air):
             _, pscch_rbs, pssch_rbs, _, fmt = layouts[t]
-            sinr = power[t] / (total - power[t])  # (R, instants, RB)
             rows = np.flatnonzero(heard[t])
-            n = rows.size
-            sci_ok = self._rng.random(n) >= self.pscch_bler(
-                self.effective_sinr_db(sinr[rows][:, :, pscch_rbs].reshape(n, -1), PSCCH_BITS_PER_SYMBOL))
-            rows = rows[sci_ok]
+            own = power[t][rows]  # (n, instants, RB)
+            # SINR per (instant, RB): the other transmitters and the noise, plus on a fading link its own
+            # inter-carrier interference (radio.abstraction.doppler, a share of its own power).
+            sinr = own / (total[rows] - own + own * ici[t][rows][:, None, None])
+            # The PSCCH's SINR at the PSSCH's power density, as its table's axis (it undoes the boost).
+            sci_ok = self._rng.random(rows.size) >= pscch_bler(
+                pscch_effective_sinr_db(sinr[:, :, pscch_rbs] / PSCCH_AMPLITUDE ** 2, per_symbol=True))
+            rows, sinr = rows[sci_ok], sinr[sci_ok]
             n = rows.size
             if not n:
                 continue
-            bler = self.pssch_bler(tx.sci.mcs, fmt.n_prb, tx.sci.transmission_format, self.effective_sinr_db(
-                sinr[rows][:, :, pssch_rbs].reshape(n, -1), BITS_PER_SYMBOL[fmt.scheme]))
+            bler = pssch_bler(tx.sci.mcs, fmt.n_prb, tx.sci.transmission_format, pssch_effective_sinr_db(
+                sinr[:, :, pssch_rbs], BITS_PER_SYMBOL[fmt.scheme], per_symbol=True))
             crc_ok = self._rng.random(n) >= bler
             rsrp = power[t][rows][:, :, pssch_rbs].reshape(n, -1).mean(axis=1)
             found.append((rows, np.full(n, t), crc_ok, rsrp))
@@ -170,18 +199,17 @@ class SubframeOutcome:
         self.receivers = receivers
         n = receivers.size
         self.idle = np.ones(n, bool)
-        self.s_rssi_mw = np.tile(abstraction._noise_floor.s_rssi, (n, 1))
+        self.s_rssi_mw = np.broadcast_to(abstraction._noise_floor.s_rssi, (n, abstraction.pool.n_subchannels))
         self.rx = self.tx = np.zeros(0, np.int64)
         self.crc_ok = np.zeros(0, bool)
         self.rsrp_mw = np.zeros(0)
         self.layouts = []
         self._noise_floor = abstraction._noise_floor
-        self._column = {int(j): c for c, j in enumerate(receivers)}
 
     def reception(self, node_index: int) -> SubframeReception | None:
         """What one node received (None: it transmitted, half duplex), as the IQ receiver reports it."""
-        c = self._column.get(node_index)
-        if c is None:
+        c = int(np.searchsorted(self.receivers, node_index))
+        if c == self.receivers.size or self.receivers[c] != node_index:
             return None
         if self.idle[c]:
             return self._noise_floor

@@ -1,0 +1,107 @@
+"""The system level (hil/system.py, [radio] phy = "abstract"): the testbed's vehicle code in one process."""
+from __future__ import annotations
+
+import filecmp
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hil.scenario import ScenarioError, load
+from hil.system import SystemLevel, run_system
+from node.mac import MacConfig, SpsMac
+from node.traffic import PeriodicTraffic, TrafficConfig
+
+SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+
+
+def dense(density: float, duration_ms: int, *more: str):
+    return load(SCENARIOS / "highway_density.toml",
+                [f"highway.density_veh_per_km={density}", f"run.duration_ms={duration_ms}", *more])
+
+
+def test_batched_vehicles_write_the_files_their_stacks_would(tmp_path):
+    # The batched loop (vehicles without an application built at their wakeups, heard all at once)
+    # against every vehicle through VehicleStack every ms, as the vehicle processes run them.
+    scenario = dense(30, 700)
+    for batched in (True, False):
+        SystemLevel(scenario, tmp_path / str(batched), batched).run()
+    files = sorted(p.name for p in (tmp_path / "True").iterdir())
+    assert len(files) == len(scenario.vehicles) + 1  # the vehicle logs and occupancy.csv
+    assert not [f for f in files if not filecmp.cmp(tmp_path / "True" / f, tmp_path / "False" / f, shallow=False)]
+    rows = (tmp_path / "True" / "vehicle-1.csv").read_text().splitlines()
+    events = {r.split(",")[1] for r in rows[1:]}
+    assert {"tx", "rx", "cbr", "end"} <= events
+
+
+def test_same_seed_same_run_directory(tmp_path):
+    scenario = dense(20, 400)
+    for name in ("a", "b"):
+        run_system(scenario, tmp_path / name)
+    for path in (tmp_path / "a").glob("*.csv"):
+        assert filecmp.cmp(path, tmp_path / "b" / path.name, shallow=False), path.name
+    metrics = json.loads((tmp_path / "a" / "metrics.json").read_text())
+    assert metrics["attempts"] > 0 and metrics["complete"]
+
+
+def test_interrupted_run_keeps_what_it_did(tmp_path):
+    scenario = dense(20, 1000, "run.progress_every_ms=100")
+
+    def stop(done):
+        if done == 300:
+            raise KeyboardInterrupt
+
+    code, message = SystemLevel(scenario, tmp_path).run(progress=stop)
+    assert code == 130 and "300" in message
+    last = (tmp_path / "vehicle-1.csv").read_text().splitlines()[-1]
+    assert last.startswith("300,end")
+
+
+def test_scenario_errors_name_the_key():
+    with pytest.raises(ScenarioError, match="radio.phy"):
+        load(SCENARIOS / "highway_density.toml", ['radio.phy="waveform"'])
+    with pytest.raises(ScenarioError, match="highway.density_veh_per_km.*does not fit"):
+        dense(900, 100)  # 1800 vehicles... and 1.7 m per vehicle in a lane
+    with pytest.raises(ScenarioError, match="highway.lane_speeds_kmh"):
+        load(SCENARIOS / "highway_density.toml", ["highway.lane_speeds_kmh=[70.0]"])
+    with pytest.raises(ScenarioError, match="vehicles"):
+        load(SCENARIOS / "highway_density.toml", ["vehicles=[{id=1}]"])
+
+
+def test_highway_is_filled_by_density_per_lane():
+    s = dense(100, 100)
+    assert len(s.vehicles) == 200
+    lanes = {}
+    for v in s.vehicles:
+        lanes.setdefault(v.position_m[1], []).append(v)
+    assert sorted(lanes) == [-10.0, -6.0, -2.0, 2.0, 6.0, 10.0]  # 3 lanes a way, 4 m wide
+    assert all(len(vs) in (33, 34) for vs in lanes.values())
+    for y, vs in lanes.items():
+        speed = {round(v.velocity_mps[0] * 3.6, 6) for v in vs}
+        assert len(speed) == 1 and (list(speed)[0] > 0) == (y > 0)
+    assert all(0 <= v.position_m[0] < 2000 for v in s.vehicles)
+
+
+def test_traffic_next_due_and_mac_next_event_let_a_caller_skip():
+    # Calling the generator and the MAC only at next_due / next_event gives the very grants and packets
+    # of calling them every ms (what the batched system level relies on).
+    for seed in range(5):
+        traffic = TrafficConfig(period_ms=100, payload_bytes=190, mcs=5, scheduler="mac")
+        every = (PeriodicTraffic(1, traffic, 5, seed), SpsMac(MacConfig(rri_ms=100), 5, seed))
+        skipping = (PeriodicTraffic(1, traffic, 5, seed), SpsMac(MacConfig(rri_ms=100), 5, seed))
+        got_every, got_skip = [], []
+        for k in range(3000):
+            packet = every[0].due(k)
+            grant = every[1].grant(k, 190 if packet else None)
+            if grant:
+                got_every.append(grant)
+        k = 0
+        while k < 3000:
+            packet = skipping[0].due(k)
+            grant = skipping[1].grant(k, 190 if packet else None)
+            if grant:
+                got_skip.append(grant)
+            wake = [w for w in (skipping[0].next_due(k + 1), skipping[1].next_event(k + 1)) if w is not None]
+            k = min(wake) if wake else 3000
+        assert got_every == got_skip and len(got_every) > 20
