@@ -9,7 +9,8 @@ each curve: the SNR of 10 % BLER (log-linear between the two points around it) a
 BLER at 24 dB from more frames.
 
     python benchmarks/link_curves.py [--workers 1] [--frames 150] [--floor-frames 1000] [--out out/link_curves]
-        [--decision-directed N]
+        [--decision-directed N] [--formats ..] [--channels ..] [--speeds ..] [--receivers estimated]
+        [--others-from DIR]
 
 Writes curves.json (every point), curves.md (the tables for the README) and curves.png; a whole run
 takes ~20-40 min of one core. Seeded: the same command gives the same numbers. `--replot DIR` redraws
@@ -61,6 +62,12 @@ def main() -> None:
     parser.add_argument("--formats", nargs="+", default=list(FORMATS), choices=list(FORMATS))
     parser.add_argument("--decision-directed", type=int, default=None,
                         help="the receiver's re-estimations after a failed PSSCH CRC (default: the receiver's)")
+    parser.add_argument("--channels", nargs="+", default=list(CHANNELS), choices=list(CHANNELS))
+    parser.add_argument("--speeds", nargs="+", type=int, default=list(SPEEDS_KMH), help="km/h")
+    parser.add_argument("--receivers", nargs="+", default=["estimated", "genie"], choices=["estimated", "genie"],
+                        help="genie curves do not change with the receiver: skip them to compare receivers")
+    parser.add_argument("--others-from", type=Path, default=None,
+                        help="take the receivers not simulated, and the rows not simulated, from DIR/curves.json")
     parser.add_argument("--replot", type=Path, default=None, help="redraw from DIR/curves.json only")
     args = parser.parse_args()
     if args.replot is not None:
@@ -69,12 +76,16 @@ def main() -> None:
         plot(results, args.replot / "curves.png")
         return
     args.out.mkdir(parents=True, exist_ok=True)
+    previous = {}
+    if args.others_from is not None:
+        previous = {(r["format"], r["channel"], r["kmh"]): r
+                    for r in json.loads((args.others_from / "curves.json").read_text())}
     results = []
     for fmt in args.formats:
-        for channel in CHANNELS:
-            for kmh in SPEEDS_KMH:
+        for channel in args.channels:
+            for kmh in args.speeds:
                 row = {"format": fmt, "channel": channel, "kmh": kmh}
-                for receiver in ("estimated", "genie"):
+                for receiver in args.receivers:
                     stop = StopRule(min_frame_errors=40, max_frames=args.frames, min_bler=0.02)
                     chain = config(fmt, channel, kmh, receiver, args.decision_directed)
                     points = [p.as_row() for p in sweep(chain, SNRS_DB, seed=10, stop=stop, workers=args.workers)]
@@ -83,10 +94,17 @@ def main() -> None:
                         (p24,) = sweep(chain, [24.0], seed=11,
                                        stop=StopRule(10**9, args.floor_frames), workers=args.workers)
                         row[receiver]["bler_24db"] = p24.as_row()
+                for receiver in {"estimated", "genie"} - set(args.receivers):
+                    row[receiver] = previous[(fmt, channel, kmh)][receiver]
                 print(json.dumps({k: row[k] for k in ("format", "channel", "kmh")}),
-                      {r: row[r]["snr_10pct_db"] for r in ("estimated", "genie")}, flush=True)
+                      {r: row[r]["snr_10pct_db"] for r in args.receivers}, flush=True)
                 results.append(row)
                 (args.out / "curves.json").write_text(json.dumps(results, indent=1, default=float))
+    done = {(r["format"], r["channel"], r["kmh"]) for r in results}
+    results += [r for key, r in previous.items() if key not in done]
+    order = {(f, c, k): i for i, (f, c, k) in enumerate((f, c, k) for f in FORMATS for c in CHANNELS for k in SPEEDS_KMH)}
+    results.sort(key=lambda r: order.get((r["format"], r["channel"], r["kmh"]), len(order)))
+    (args.out / "curves.json").write_text(json.dumps(results, indent=1, default=float))
     (args.out / "curves.md").write_text(tables(results))
     plot(results, args.out / "curves.png")
     print(tables(results))

@@ -65,6 +65,12 @@ DECISION_DIRECTED_ITERATIONS = 2
 # Rayleigh at 0 km/h, 0-24 dB) would pay the ~4 ms for nothing; at 280 km/h the ratio is 0.9-24 from
 # 10 dB up (0.14-0.7 at 0 dB, where nothing decodes), at 140 km/h 0.26-2.1 from 10 dB.
 DECISION_DIRECTED_MIN_ERROR_TO_NOISE = 0.25
+# When the re-estimations fail too: the phase-ambiguity hypotheses of the extrapolated symbols, as rows
+# of the 9 data symbols (symbols 0 and 1 together, 12, 0, 1), each turned by 90, 180 and 270 degrees
+# in every estimate tried, and decoded with this many turbo iterations (a right hypothesis at a
+# decodable SNR passes its CRC within a few; measured 6 and 16 alike). See _phase_hypotheses.
+PHASE_HYPOTHESIS_ROWS = ((0, 1), (8,), (0,), (1,))
+PHASE_HYPOTHESIS_TURBO_ITERATIONS = 6
 
 
 @dataclass(frozen=True)
@@ -242,6 +248,7 @@ class SidelinkReceiver:
             tb, guess = pssch.decode_or_guess(symbols, eff_var, fmt, n_id_x, n_ssf, sci.retransmission, *decode)
         else:
             tb = pssch.decode(symbols, eff_var, fmt, n_id_x, n_ssf, sci.retransmission, *decode)
+        tried = [(symbols, eff_var)]
         for iteration in range(iterations if tb is None else 0):
             # Decision-directed re-estimation, only after a failed CRC (estimate_channel_decision_directed):
             # every sent symbol becomes a pilot. Alternately from the equaliser's own hard decisions, each
@@ -260,9 +267,12 @@ class SidelinkReceiver:
             h, error_var = estimate_channel_decision_directed(grid, first, sent, noise_var, rsrp,
                                                               exclude_own=from_decisions)
             symbols, eff_var = equalize_data(grid, first, h, noise_var + error_var)
+            tried.append((symbols, eff_var))
             tb, guess = pssch.decode_or_guess(symbols, eff_var, fmt, n_id_x, n_ssf, sci.retransmission, *decode)
             if tb is not None:
                 break
+        if tb is None and iterations:
+            tb = _phase_hypotheses(tried, fmt, n_id_x, n_ssf, sci.retransmission, self.turbo_algorithm)
         return n_subchannels, tb, rsrp / self.numerology.n_fft  # RSRP: noise removed, per resource element
 
     def _allocation(self, m: int, riv: int, mcs: int, transmission_format: int):
@@ -282,6 +292,30 @@ class SidelinkReceiver:
             allocation = None
         self._allocations[key] = allocation
         return allocation
+
+
+def _phase_hypotheses(tried, fmt, n_id_x, n_ssf, retransmission, algorithm):
+    """The transport block from the first phase hypothesis whose CRC passes, or None.
+
+    Decision-directed estimation cannot resolve the 4-fold phase ambiguity of QPSK/QAM at a symbol
+    whose first estimate is 90 degrees or more off: its decisions turn with the estimate and agree with
+    it, and so do the re-estimates. That is where the remaining failures were (flat Rayleigh, 280 km/h,
+    24 dB): the extrapolated symbols 0, 1 and 12, near a zero of the channel, decided 50-100 % wrong
+    while the other symbols were right; the code cannot fill them in (erasing symbols 0 and 1 leaves a
+    rate of 0.92) but it tells which turn is right. A constant turn of a symbol's channel estimate is
+    the opposite turn of its equalised, de-precoded symbols, so each hypothesis is one decode. The
+    CRC24A (and CRC24B) decide; the ~36 tries raise a failed subframe's false-pass probability from
+    2^-24 to ~2e-6. A receiver choice, not a 3GPP clause."""
+    for symbols, eff_var in tried:
+        for rows in PHASE_HYPOTHESIS_ROWS:
+            for turn in (1j, -1.0, -1j):
+                turned = symbols.copy()
+                turned[list(rows)] *= turn
+                tb = pssch.decode(turned, eff_var, fmt, n_id_x, n_ssf, retransmission,
+                                  PHASE_HYPOTHESIS_TURBO_ITERATIONS, algorithm)
+                if tb is not None:
+                    return tb
+    return None
 
 
 def _snr_db(rsrp: float, noise_var: float) -> float:

@@ -136,9 +136,16 @@ def test_flat_rayleigh_at_280_kmh_is_limited_by_the_subframe_ends():
     # One fading process across the band, so nothing to average over frequency: the extrapolated
     # symbols 0, 1 and 12 (estimate error -3 / -10 / -10 dB relative to the channel without noise,
     # the 4-DMRS Wiener bound) left a floor of 0.097 here (0.070 over 600 frames); re-estimating from
-    # decisions 0.043 (0.028 over 600), the genie ~0.002.
-    assert _bler("rayleigh", 280, 24.0, 300) < 0.07
+    # decisions 0.043 (0.028 over 600); with the phase hypotheses of those symbols after that 0.023
+    # (0.012 over 600), the genie ~0.002.
+    assert _bler("rayleigh", 280, 24.0, 300) < 0.03
     assert _bler("rayleigh", 280, 24.0, 300, receiver="genie") < 0.02
+
+
+def test_below_1e_2_at_280_kmh_for_mcs_7_on_15_prb_over_flat_rayleigh():
+    # 2 of 300 here with or without the phase hypotheses (over link_curves.py's 600 frames: 3 with them,
+    # 9 without): a guard of the figure, not a test of the hypotheses (the test above is).
+    assert _bler("rayleigh", 280, 24.0, 300, mcs=7, size=17) < 0.01
 
 
 @pytest.mark.parametrize("channel,kmh,snr,gap_db", [("eva", 140, 10.5, 2.0), ("eva", 280, 9.5, 2.0),
@@ -147,8 +154,9 @@ def test_gap_to_the_genie_receiver(channel, kmh, snr, gap_db):
     # BLER(receiver, S + gap) <= BLER(genie, S) at S where the genie is near 10-20 % puts the receiver's
     # curve within `gap` of the genie's there (both curves fall with SNR). Here: EVA 280 km/h genie 0.17
     # at 9.5 dB, receiver 0.16 at 11.5 (0.195 without re-estimation); flat 280 km/h genie 0.165 at 11 dB,
-    # receiver 0.12 at 14 (0.175). Gaps at 10 % BLER (link_curves.py): 0.2 dB (EVA 140), 2.4 (EVA 280,
-    # 3.5 before), 4.4 (flat 280, 9.8 before).
+    # receiver 0.12 at 14 (0.175), 0.13 at 13 (0.15 without the phase hypotheses). Gaps at 10 % BLER
+    # (link_curves.py): 0.2 dB (EVA 140), 2.4 (EVA 280, 3.5 before), 3.8 (flat 280; 4.5 without the phase
+    # hypotheses, 9.8 before the re-estimation).
     genie = _bler(channel, kmh, snr, 200, receiver="genie")
     assert 0.03 < genie < 0.3
     assert _bler(channel, kmh, snr + gap_db, 200) <= genie

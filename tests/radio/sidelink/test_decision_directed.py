@@ -7,7 +7,7 @@ from radio.channel.noise import awgn
 from radio.ofdm import transform_deprecode
 from radio.sidelink import pssch
 from radio.sidelink.pool import PAPER_POOL
-from radio.sidelink.receiver import SidelinkReceiver
+from radio.sidelink.receiver import SidelinkReceiver, _phase_hypotheses
 from radio.sidelink.transmitter import SidelinkTransmitter, make_transmission
 
 
@@ -66,3 +66,26 @@ def test_receiver_re_estimates_only_after_a_failed_crc_on_a_changing_channel(mon
     for wrong in (-1, 1.5, True, "2"):
         with pytest.raises(ValueError, match="decision_directed_iterations"):
             SidelinkReceiver(decision_directed_iterations=wrong)
+
+
+@pytest.mark.parametrize("rows,turn", [((0, 1), 1j), ((8,), -1.0), ((1,), -1j)])
+def test_phase_hypotheses_undo_a_turned_edge_symbol(rows, turn):
+    # An extrapolated symbol whose channel estimate is 90 degrees or more off decides to a turned
+    # constellation: 2 of 9 symbols turned fail the CRC, and re-estimating from those decisions cannot
+    # see it. The receiver's phase hypotheses of symbols 0-1, 12, 0 and 1 find the turn by the CRC.
+    rng = np.random.default_rng(8)
+    fmt = pssch.PsschFormat.from_mcs(9, 10)
+    tb = rng.integers(0, 2, fmt.tbs).astype(np.uint8)
+    x = transform_deprecode(pssch.encode(tb, fmt, 77, 3))
+    x = x + 0.05 * (rng.standard_normal(x.shape) + 1j * rng.standard_normal(x.shape))
+    nv = np.full(9, 0.005)
+    bad = x.copy()
+    bad[list(rows)] *= turn
+    assert pssch.decode(bad, nv, fmt, 77, 3, 0, 16) is None
+    np.testing.assert_array_equal(_phase_hypotheses([(bad, nv)], fmt, 77, 3, 0, "maxlog"), tb)
+    # A turned middle symbol is no hypothesis (its estimate is interpolated between DMRS), and a
+    # wrong n_ID^X passes no CRC under any turn.
+    middle = x.copy()
+    middle[[3, 4]] *= 1j
+    assert _phase_hypotheses([(middle, nv)], fmt, 77, 3, 0, "maxlog") is None
+    assert _phase_hypotheses([(bad, nv)], fmt, 78, 3, 0, "maxlog") is None
