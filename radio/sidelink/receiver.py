@@ -68,9 +68,10 @@ DECISION_DIRECTED_MIN_ERROR_TO_NOISE = 0.25
 # When the re-estimations fail too: the phase-ambiguity hypotheses of the extrapolated symbols, as rows
 # of the 9 data symbols (symbols 0 and 1 together, 12, 0, 1), each turned by 90, 180 and 270 degrees
 # in every estimate tried, and decoded with this many turbo iterations (a right hypothesis at a
-# decodable SNR passes its CRC within a few; measured 6 and 16 alike). See _phase_hypotheses.
+# decodable SNR passes its CRC within a few: flat Rayleigh 280 km/h 24 dB, 600 frames, 7 failures with
+# 4, 6 or 16, 9 with 3). See _phase_hypotheses.
 PHASE_HYPOTHESIS_ROWS = ((0, 1), (8,), (0,), (1,))
-PHASE_HYPOTHESIS_TURBO_ITERATIONS = 6
+PHASE_HYPOTHESIS_TURBO_ITERATIONS = 4
 
 
 @dataclass(frozen=True)
