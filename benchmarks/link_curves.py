@@ -9,8 +9,8 @@ each curve: the SNR of 10 % BLER (log-linear between the two points around it) a
 BLER at 24 dB from more frames.
 
     python benchmarks/link_curves.py [--workers 1] [--frames 150] [--floor-frames 1000] [--out out/link_curves]
-        [--decision-directed N] [--formats ..] [--channels ..] [--speeds ..] [--receivers estimated]
-        [--others-from DIR]
+        [--decision-directed N] [--formats ..] [--channels ..] [--speeds ..] [--snrs ..]
+        [--receivers estimated] [--others-from DIR]
 
 Writes curves.json (every point), curves.md (the tables for the README) and curves.png; a whole run
 takes ~20-40 min of one core. Seeded: the same command gives the same numbers. `--replot DIR` redraws
@@ -62,6 +62,8 @@ def main() -> None:
     parser.add_argument("--formats", nargs="+", default=list(FORMATS), choices=list(FORMATS))
     parser.add_argument("--decision-directed", type=int, default=None,
                         help="the receiver's re-estimations after a failed PSSCH CRC (default: the receiver's)")
+    parser.add_argument("--snrs", type=float, nargs="+", default=SNRS_DB,
+                        help="SNR points in dB (default 0-30 in steps of 3; finer steps resolve the 10 %% point)")
     parser.add_argument("--channels", nargs="+", default=list(CHANNELS), choices=list(CHANNELS))
     parser.add_argument("--speeds", nargs="+", type=int, default=list(SPEEDS_KMH), help="km/h")
     parser.add_argument("--receivers", nargs="+", default=["estimated", "genie"], choices=["estimated", "genie"],
@@ -88,7 +90,7 @@ def main() -> None:
                 for receiver in args.receivers:
                     stop = StopRule(min_frame_errors=40, max_frames=args.frames, min_bler=0.02)
                     chain = config(fmt, channel, kmh, receiver, args.decision_directed)
-                    points = [p.as_row() for p in sweep(chain, SNRS_DB, seed=10, stop=stop, workers=args.workers)]
+                    points = [p.as_row() for p in sweep(chain, args.snrs, seed=10, stop=stop, workers=args.workers)]
                     row[receiver] = {"points": points, "snr_10pct_db": snr_at(points)}
                     if kmh == 280:
                         (p24,) = sweep(chain, [24.0], seed=11,

@@ -149,14 +149,13 @@ def test_below_1e_2_at_280_kmh_for_mcs_7_on_15_prb_over_flat_rayleigh():
 
 
 @pytest.mark.parametrize("channel,kmh,snr,gap_db", [("eva", 140, 10.5, 2.0), ("eva", 280, 9.5, 2.0),
-                                                    ("rayleigh", 280, 11.0, 3.0)])
+                                                    ("rayleigh", 280, 11.0, 2.0)])
 def test_gap_to_the_genie_receiver(channel, kmh, snr, gap_db):
     # BLER(receiver, S + gap) <= BLER(genie, S) at S where the genie is near 10-20 % puts the receiver's
     # curve within `gap` of the genie's there (both curves fall with SNR). Here: EVA 280 km/h genie 0.17
     # at 9.5 dB, receiver 0.16 at 11.5 (0.195 without re-estimation); flat 280 km/h genie 0.165 at 11 dB,
-    # receiver 0.12 at 14 (0.175), 0.13 at 13 (0.15 without the phase hypotheses). Gaps at 10 % BLER
-    # (link_curves.py): 0.2 dB (EVA 140), 2.4 (EVA 280, 3.5 before), 3.8 (flat 280; 4.5 without the phase
-    # hypotheses, 9.8 before the re-estimation).
+    # receiver 0.13 at 13 (0.15 without the phase hypotheses, 0.175 without re-estimation at 14). Gaps
+    # at 10 % BLER (link_curves.py, 1 dB steps, 400 frames): see README "Measured link performance".
     genie = _bler(channel, kmh, snr, 200, receiver="genie")
     assert 0.03 < genie < 0.3
     assert _bler(channel, kmh, snr + gap_db, 200) <= genie
