@@ -215,9 +215,64 @@ def decode_or_guess(
     return _decode(equalised, noise_var, fmt, n_id_x, n_ssf, retransmission, iterations, algorithm, True)
 
 
-def _decode(equalised, noise_var, fmt, n_id_x, n_ssf, retransmission, iterations, algorithm, guess):
+def decode_turned(
+    equalised: np.ndarray,
+    noise_var: np.ndarray,
+    fmt: PsschFormat,
+    n_id_x: int,
+    n_ssf: int,
+    retransmission: int,
+    hypotheses,
+    iterations: int = 8,
+    algorithm: str = "maxlog",
+) -> np.ndarray | None:
+    """decode of equalised with the symbols (rows) of each hypothesis (rows, turn) multiplied by turn:
+    the transport block of the first whose CRC passes, or None. The LLRs of the unturned symbols are
+    computed once; each hypothesis recomputes its turned rows' only (when no coded bit is repeated;
+    else every LLR, as decode)."""
+    base = _soft(equalised, noise_var, fmt, n_id_x, n_ssf, retransmission)
+    places = {}  # per set of rows: where their LLRs land, computed once
+    for rows, turn in hypotheses:
+        if rows not in places:
+            places[rows] = _row_places(base, fmt, rows)
+        tb = _decode_blocks(_turned_soft(base, fmt, rows, turn, places[rows]), base[0], fmt, iterations, algorithm,
+                            False)[0]
+        if tb is not None:
+            return tb
+    return None
+
+
+def _row_places(base, fmt, rows):
+    """(slots, descrambling signs) of the LLRs of the symbols `rows`, in their order."""
+    plan, sign = base[0], base[3]
+    per_row = fmt.n_subcarriers * fmt.modulation_order
+    bits = np.concatenate([np.arange(r * per_row, (r + 1) * per_row) for r in rows])
+    return np.ascontiguousarray(plan.slot[bits]), np.ascontiguousarray(sign[bits])
+
+
+def _turned_soft(base, fmt, rows, turn, places=None):
+    """_soft's LLR buffer with the symbols `rows` multiplied by turn, from _soft's result `base`
+    (places: _row_places of rows, if computed already)."""
+    plan, y, inv_nv, sign, soft = base
+    rows = list(rows)
+    turned = np.ascontiguousarray(y[rows] * np.complex64(turn))
+    trial = soft.copy()
+    if plan.source is None:  # repetition: every LLR again
+        full = y.copy()
+        full[rows] = turned
+        trial[:] = 0.0
+        modulation.soft_scatter_checked(full, inv_nv, fmt.scheme, plan.slot, sign, trial)
+    else:  # one-to-one slot map: zero the turned rows' slots, scatter their new LLRs there
+        slots, signs = places if places is not None else _row_places(base, fmt, rows)
+        trial[slots] = 0.0
+        modulation.soft_scatter_checked(turned, np.ascontiguousarray(inv_nv[rows]), fmt.scheme, slots, signs, trial)
+    _fill(trial, plan.seg)
+    return trial
+
+
+def _soft(equalised, noise_var, fmt, n_id_x, n_ssf, retransmission):
+    """(plan, y, inv_nv, sign, LLRs of every code block's streams in the plan's buffer)."""
     plan = _coding_plan(fmt, _redundancy_version(retransmission))
-    seg = plan.seg
     y = np.ascontiguousarray(np.asarray(equalised, dtype=np.complex64).reshape(SENT_SYMBOLS, fmt.n_subcarriers))
     inv_nv = (1.0 / np.asarray(noise_var, dtype=np.float64)).astype(np.float32).reshape(-1, 1)
     if inv_nv.shape != (SENT_SYMBOLS, 1) or not np.all(inv_nv > 0):
@@ -229,10 +284,24 @@ def _decode(equalised, noise_var, fmt, n_id_x, n_ssf, retransmission, iterations
     else:  # repetition: sum the LLRs of each repeated coded bit
         soft = np.zeros(plan.size, dtype=np.float32)
         modulation.soft_scatter_checked(y, inv_nv, fmt.scheme, plan.slot, sign, soft)
+    _fill(soft, plan.seg)
+    return plan, y, inv_nv, sign, soft
+
+
+def _fill(soft, seg):
     if seg.filler:
         d_len = seg.block_sizes[0] + 4
         soft[: seg.filler] = ratematch.FILLER_LLR  # d(0) and d(1) of the filler bits: known zeros
         soft[d_len: d_len + seg.filler] = ratematch.FILLER_LLR
+
+
+def _decode(equalised, noise_var, fmt, n_id_x, n_ssf, retransmission, iterations, algorithm, guess):
+    plan, _, _, _, soft = _soft(equalised, noise_var, fmt, n_id_x, n_ssf, retransmission)
+    return _decode_blocks(soft, plan, fmt, iterations, algorithm, guess)
+
+
+def _decode_blocks(soft, plan, fmt, iterations, algorithm, guess):
+    seg = plan.seg
     parts = []
     failed = False
     for r, (k, offset) in enumerate(zip(seg.block_sizes, plan.offsets)):

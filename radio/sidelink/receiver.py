@@ -70,7 +70,7 @@ DECISION_DIRECTED_MIN_ERROR_TO_NOISE = 0.25
 # in every estimate tried, and decoded with this many turbo iterations (a right hypothesis at a
 # decodable SNR passes its CRC within a few: flat Rayleigh 280 km/h 24 dB, 600 frames, 7 failures with
 # 4, 6 or 16, 9 with 3). See _phase_hypotheses.
-PHASE_HYPOTHESIS_ROWS = ((0, 1), (8,), (0,), (1,))
+PHASE_HYPOTHESIS_ROWS = ((0, 1), (0,), (1,))
 PHASE_HYPOTHESIS_TURBO_ITERATIONS = 4
 
 
@@ -307,15 +307,12 @@ def _phase_hypotheses(tried, fmt, n_id_x, n_ssf, retransmission, algorithm):
     the opposite turn of its equalised, de-precoded symbols, so each hypothesis is one decode. The
     CRC24A (and CRC24B) decide; the ~36 tries raise a failed subframe's false-pass probability from
     2^-24 to ~2e-6. A receiver choice, not a 3GPP clause."""
+    hypotheses = [(rows, turn) for rows in PHASE_HYPOTHESIS_ROWS for turn in (1j, -1.0, -1j)]
     for symbols, eff_var in tried:
-        for rows in PHASE_HYPOTHESIS_ROWS:
-            for turn in (1j, -1.0, -1j):
-                turned = symbols.copy()
-                turned[list(rows)] *= turn
-                tb = pssch.decode(turned, eff_var, fmt, n_id_x, n_ssf, retransmission,
-                                  PHASE_HYPOTHESIS_TURBO_ITERATIONS, algorithm)
-                if tb is not None:
-                    return tb
+        tb = pssch.decode_turned(symbols, eff_var, fmt, n_id_x, n_ssf, retransmission, hypotheses,
+                                 PHASE_HYPOTHESIS_TURBO_ITERATIONS, algorithm)
+        if tb is not None:
+            return tb
     return None
 
 

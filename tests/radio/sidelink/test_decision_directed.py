@@ -68,11 +68,11 @@ def test_receiver_re_estimates_only_after_a_failed_crc_on_a_changing_channel(mon
             SidelinkReceiver(decision_directed_iterations=wrong)
 
 
-@pytest.mark.parametrize("rows,turn", [((0, 1), 1j), ((8,), -1.0), ((1,), -1j)])
+@pytest.mark.parametrize("rows,turn", [((0, 1), 1j), ((0,), -1.0), ((1,), -1j)])
 def test_phase_hypotheses_undo_a_turned_edge_symbol(rows, turn):
     # An extrapolated symbol whose channel estimate is 90 degrees or more off decides to a turned
     # constellation: 2 of 9 symbols turned fail the CRC, and re-estimating from those decisions cannot
-    # see it. The receiver's phase hypotheses of symbols 0-1, 12, 0 and 1 find the turn by the CRC.
+    # see it. The receiver's phase hypotheses of symbols 0-1, 0 and 1 find the turn by the CRC.
     rng = np.random.default_rng(8)
     fmt = pssch.PsschFormat.from_mcs(9, 10)
     tb = rng.integers(0, 2, fmt.tbs).astype(np.uint8)
@@ -83,9 +83,26 @@ def test_phase_hypotheses_undo_a_turned_edge_symbol(rows, turn):
     bad[list(rows)] *= turn
     assert pssch.decode(bad, nv, fmt, 77, 3, 0, 16) is None
     np.testing.assert_array_equal(_phase_hypotheses([(bad, nv)], fmt, 77, 3, 0, "maxlog"), tb)
-    # A turned middle symbol is no hypothesis (its estimate is interpolated between DMRS), and a
-    # wrong n_ID^X passes no CRC under any turn.
-    middle = x.copy()
-    middle[[3, 4]] *= 1j
-    assert _phase_hypotheses([(middle, nv)], fmt, 77, 3, 0, "maxlog") is None
+    # Turned middle symbols or symbol 12 are no hypothesis (estimates interpolated between DMRS, or
+    # one symbol from DMRS 11), and a wrong n_ID^X passes no CRC under any turn.
+    for other in ([3, 4], [7, 8]):
+        turned = x.copy()
+        turned[other] *= 1j
+        assert _phase_hypotheses([(turned, nv)], fmt, 77, 3, 0, "maxlog") is None
     assert _phase_hypotheses([(bad, nv)], fmt, 78, 3, 0, "maxlog") is None
+
+
+@pytest.mark.parametrize("mcs,n_prb,tf", [(9, 10, 0), (21, 24, 1), (0, 50, 0)])  # 64QAM C = 2; MCS 0 repeats bits
+def test_turned_llrs_equal_a_full_demapping(mcs, n_prb, tf):
+    # decode_turned recomputes only the turned symbols' LLRs: the buffer must be the full one's.
+    fmt = pssch.PsschFormat.from_mcs(mcs, n_prb, tf)
+    rng = np.random.default_rng(mcs)
+    x = transform_deprecode(pssch.encode(rng.integers(0, 2, fmt.tbs).astype(np.uint8), fmt, 9, 2))
+    x = (x + 0.3 * (rng.standard_normal(x.shape) + 1j * rng.standard_normal(x.shape))).astype(np.complex64)
+    nv = rng.uniform(0.05, 0.5, 9)
+    base = pssch._soft(x, nv, fmt, 9, 2, 0)
+    assert (base[0].source is None) == (mcs == 0)
+    for rows, turn in (((0, 1), 1j), ((8,), -1.0), ((3,), -1j)):
+        turned = x.copy()
+        turned[list(rows)] *= turn
+        np.testing.assert_array_equal(pssch._turned_soft(base, fmt, rows, turn), pssch._soft(turned, nv, fmt, 9, 2, 0)[4])
