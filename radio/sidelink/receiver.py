@@ -66,8 +66,9 @@ DECISION_DIRECTED_ITERATIONS = 2
 # 10 dB up (0.14-0.7 at 0 dB, where nothing decodes), at 140 km/h 0.26-2.1 from 10 dB.
 DECISION_DIRECTED_MIN_ERROR_TO_NOISE = 0.25
 # When the re-estimations fail too: the phase-ambiguity hypotheses of the extrapolated symbols, as rows
-# of the 9 data symbols (symbols 0 and 1 together, 12, 0, 1), each turned by 90, 180 and 270 degrees
-# in every estimate tried, and decoded with this many turbo iterations (a right hypothesis at a
+# of the 9 data symbols (symbols 0 and 1 together, 0, 1; symbol 12, one symbol from DMRS 11, rescued none
+# of the subframes that turning 0 and 1 did not), each turned by 90, 180 and 270 degrees in every
+# estimate tried, and decoded with this many turbo iterations (a right hypothesis at a
 # decodable SNR passes its CRC within a few: flat Rayleigh 280 km/h 24 dB, 600 frames, 7 failures with
 # 4, 6 or 16, 9 with 3). See _phase_hypotheses.
 PHASE_HYPOTHESIS_ROWS = ((0, 1), (0,), (1,))
@@ -301,12 +302,12 @@ def _phase_hypotheses(tried, fmt, n_id_x, n_ssf, retransmission, algorithm):
     Decision-directed estimation cannot resolve the 4-fold phase ambiguity of QPSK/QAM at a symbol
     whose first estimate is 90 degrees or more off: its decisions turn with the estimate and agree with
     it, and so do the re-estimates. That is where the remaining failures were (flat Rayleigh, 280 km/h,
-    24 dB): the extrapolated symbols 0, 1 and 12, near a zero of the channel, decided 50-100 % wrong
+    24 dB): the extrapolated symbols 0 and 1, near a zero of the channel, decided 50-100 % wrong
     while the other symbols were right; the code cannot fill them in (erasing symbols 0 and 1 leaves a
     rate of 0.92) but it tells which turn is right. A constant turn of a symbol's channel estimate is
-    the opposite turn of its equalised, de-precoded symbols, so each hypothesis is one decode. The
-    CRC24A (and CRC24B) decide; the ~36 tries raise a failed subframe's false-pass probability from
-    2^-24 to ~2e-6. A receiver choice, not a 3GPP clause."""
+    the opposite turn of its equalised, de-precoded symbols, so each hypothesis is one decode
+    (pssch.decode_turned). The CRC24A (and CRC24B) decide; 9 tries per estimate (27 after the 2
+    re-estimations) raise a failed subframe's false-pass probability from 2^-24 to ~1.6e-6. A receiver choice, not a 3GPP clause."""
     hypotheses = [(rows, turn) for rows in PHASE_HYPOTHESIS_ROWS for turn in (1j, -1.0, -1j)]
     for symbols, eff_var in tried:
         tb = pssch.decode_turned(symbols, eff_var, fmt, n_id_x, n_ssf, retransmission, hypotheses,
