@@ -59,6 +59,8 @@ def _link_parser(sub) -> None:
     p.add_argument("--workers", type=int, default=None, help="processes (default: every core)")
     p.add_argument("--out", type=Path, default=Path("out/link"), help="directory for CSV, JSON and PNG")
     p.add_argument("--json", action="store_true", help="print the result as JSON on stdout (table on stderr)")
+    p.add_argument("--table", type=Path, default=None,
+                   help="pscch/pssch: also write the curve as a BLER table of the PHY abstraction (radio/abstraction/tables.py)")
     p.set_defaults(func=run_link)
 
 
@@ -88,6 +90,8 @@ def run_link(args) -> int:
         summary = config_summary(config)
         if config.experiment in ("pscch", "pssch") and args.payload_bytes is not None and args.payload_bytes * 8 > summary["tbs"]:
             raise ValueError(f"--payload-bytes {args.payload_bytes} exceeds the TBS of {summary['tbs']} bits")
+        if args.table is not None and config.experiment not in ("pscch", "pssch"):
+            raise ValueError(f"--table applies to the pscch and pssch experiments, not {config.experiment}")
     except ValueError as error:
         print(f"hil link: {error}", file=sys.stderr)
         return 2
@@ -112,6 +116,8 @@ def run_link(args) -> int:
                     writer.writeheader()
                 writer.writerow(row)
                 handle.flush()  # an interrupted run keeps every finished point
+                if args.table is not None:
+                    _write_table(args, summary, stop, rows, complete=False)
                 bar.update(stop.max_frames - result.frames)
                 bar.write(f"{row['snr_db']:8.2f} {row['frames']:8d} {row['frame_errors']:7d} {row['bler']:10.3e} "
                           f"{row['ber']:10.3e}", file=table)
@@ -122,12 +128,21 @@ def run_link(args) -> int:
         bar.close()
     document = {"config": summary, "seed": args.seed, "points": rows, "complete": not interrupted}
     json_path.write_text(json.dumps(document, indent=2, default=float))
+    if args.table is not None and rows:
+        _write_table(args, summary, stop, rows, complete=not interrupted)
+        print(f"wrote the BLER table {args.table}", file=table)
     if rows:
         plot_link_curve(rows, summary, png_path, _theory(config, snrs))
     print(f"wrote {csv_path}, {json_path}" + (f", {png_path}" if rows else ""), file=table)
     if args.json:
         print(json.dumps(document, default=float))
     return 130 if interrupted else 0
+
+
+def _write_table(args, summary: dict, stop, rows: list[dict], complete: bool) -> None:
+    from radio.abstraction.tables import write_link_table
+
+    write_link_table(args.table, summary, args.seed, stop.max_frames, stop.min_frame_errors, rows, complete)
 
 
 def _describe(s: dict) -> str:

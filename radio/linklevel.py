@@ -289,7 +289,7 @@ def _genie_receive(transmitter, receiver, tx, n_ssf, grid, h_true, noise_var, re
                               receiver.turbo_algorithm)
 
 
-def _chain_batch(config: LinkConfig, snr_db: float, rng: np.random.Generator) -> PointResult:
+def _chain_batch(config: LinkConfig, snr_db: float, rng: np.random.Generator, observe=None) -> PointResult:
     from radio.sidelink.transmitter import make_transmission
 
     transmitter, receiver = _chain(config)
@@ -330,17 +330,20 @@ def _chain_batch(config: LinkConfig, snr_db: float, rng: np.random.Generator) ->
             ok = sci_ok and tb is not None and np.array_equal(tb, tx.transport_block)
             bits, errors = fmt.tbs, 0 if ok else fmt.tbs
         result.add(PointResult(snr_db, 1, int(not ok), bits, errors, {"sci_errors": int(not sci_ok)}))
+        if observe is not None:  # per-frame records of the PHY abstraction's validation
+            observe(channel=channel, start_sample=start, sci_ok=sci_ok, ok=ok)
     return result
 
 
-def run_batch(config: LinkConfig, snr_db: float, seed: int, point: int, batch: int) -> PointResult:
-    """Simulate one batch of frames at one SNR point, seeded by (seed, point, batch)."""
+def run_batch(config: LinkConfig, snr_db: float, seed: int, point: int, batch: int, observe=None) -> PointResult:
+    """Simulate one batch of frames at one SNR point, seeded by (seed, point, batch). IQ chains only:
+    observe(channel=, start_sample=, sci_ok=, ok=) is called after each frame (FadingChannel or None)."""
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(point, batch)))
     if config.experiment == "uncoded":
         return _uncoded_batch(config, snr_db, rng)
     if config.experiment in ("tbcc", "turbo"):
         return _raw_code_batch(config, snr_db, rng)
-    return _chain_batch(config, snr_db, rng)
+    return _chain_batch(config, snr_db, rng, observe)
 
 
 # --- the sweep -----------------------------------------------------------------------------------

@@ -133,14 +133,44 @@ def effective_sinr_db(sinr_linear, bits_per_symbol: int, axis: int | None = -1, 
     return inverse_mutual_information_db(mean_mi, q) + 10.0 * np.log10(b)
 
 
-def pscch_effective_sinr_db(sinr_linear, axis: int | None = -1):
-    """The PSCCH's effective SINR on pscch_bler's axis from per-RE SINRs at the PSSCH's power density:
-    MIESM (QPSK) of the SINRs boosted by PSCCH_BOOST_DB (the PSCCH's REs carry 3 dB more, 36.213
-    §14.2.1.3), minus the boost again, since the PSCCH table's axis is the SNR of a PSSCH RE."""
+def sc_fdma_sinr(sinr_linear, axis: int = -1) -> np.ndarray:
+    """Post-equaliser SINR (linear) of an SC-FDMA symbol from the SINRs of its subcarriers along `axis`:
+    the unbiased MMSE frequency-domain equaliser of radio.estimation (equalize_data) leaves every
+    despread data symbol of the SC-FDMA symbol with the same SINR g / (1 - g), g = mean_k SINR_k /
+    (1 + SINR_k) (e.g. Sesia, Toufik & Baker, "LTE - The UMTS Long Term Evolution", §15.4.3 / SC-FDMA).
+    Frequency-selective fading is thus seen by the decoder through one SINR per symbol, not per
+    subcarrier: MIESM over the subcarriers of a DFT-spread symbol would be optimistic."""
+    x = np.asarray(sinr_linear, dtype=np.float64)
+    if np.any(x < 0) or np.any(np.isnan(x)):
+        raise ValueError("SINRs must be non-negative linear power ratios (not dB)")
+    g = np.minimum(np.mean(x / (1.0 + x), axis=axis), 1.0 - 1e-15)
+    return g / (1.0 - g)
+
+
+def pssch_effective_sinr_db(sinr_linear, bits_per_symbol: int, per_symbol: bool = False,
+                            beta: float | None = None) -> np.ndarray:
+    """The PSSCH's effective SINR (dB) for the BLER tables from the SINRs of its allocation: the last
+    axis runs over its subcarriers or RBs, the leading axes over receptions (one value each). With
+    per_symbol, the second-last axis runs over the subframe's data symbols (9): each symbol's SC-FDMA
+    post-equaliser SINR (sc_fdma_sinr), then MIESM over the symbols; without it one SINR per RE or RB
+    holds for the whole subframe, and the effective SINR is the SC-FDMA SINR itself."""
+    per = sc_fdma_sinr(sinr_linear, axis=-1)
+    if not per_symbol:
+        return 10.0 * np.log10(np.maximum(per, 1e-30))
+    if np.ndim(per) < 1:
+        raise ValueError("per_symbol needs SINRs (..., symbols, subcarriers)")
+    return effective_sinr_db(per, bits_per_symbol, axis=-1, beta=beta)
+
+
+def pscch_effective_sinr_db(sinr_linear, per_symbol: bool = False) -> np.ndarray:
+    """The PSCCH's effective SINR on pscch_bler's axis from its per-RE or per-RB SINRs at the PSSCH's
+    power density (axes as pssch_effective_sinr_db): that of QPSK for the SINRs boosted by
+    PSCCH_BOOST_DB (its REs carry 3 dB more, 36.213 §14.2.1.3), minus the boost again, since the
+    PSCCH table's axis is the SNR of a PSSCH RE."""
     from radio.sidelink.pscch import PSCCH_BOOST_DB
 
     boost = 10 ** (PSCCH_BOOST_DB / 10)
-    return effective_sinr_db(boost * np.asarray(sinr_linear, dtype=np.float64), 2, axis) - PSCCH_BOOST_DB
+    return pssch_effective_sinr_db(boost * np.asarray(sinr_linear, dtype=np.float64), 2, per_symbol) - PSCCH_BOOST_DB
 
 
 if __name__ == "__main__":

@@ -117,3 +117,43 @@ def test_effective_sinr_rejects_bad_input():
         effective_sinr_db([], 2)
     with pytest.raises(ValueError, match="beta"):
         effective_sinr_db([1.0], 2, beta=0)
+
+
+def test_sc_fdma_sinr_is_what_the_receivers_mmse_equaliser_delivers():
+    """Despread symbols of radio.estimation.equalize_data over a frequency-selective channel: their
+    measured error power is 1 / sc_fdma_sinr of the subcarrier SINRs (and far from the per-subcarrier
+    mean that MIESM over subcarriers would assume)."""
+    from radio.estimation import equalize_data
+    from radio.numerology import DATA_SYMBOLS
+    from radio.ofdm import transform_precode
+
+    rng = np.random.default_rng(4)
+    m, n0 = 288, 10 ** (-12 / 10)
+    h = ((rng.standard_normal((9, m)) + 1j * rng.standard_normal((9, m))) / np.sqrt(2)).astype(np.complex64)
+    error = np.zeros(9)
+    trials = 40  # the same channel, 40 x 288 symbols each: a standard error of ~0.04 dB
+    for _ in range(trials):
+        bits = rng.integers(0, 2, 9 * m * 4, dtype=np.uint8)
+        x = modulation.modulate(bits, "16QAM").reshape(9, m)
+        grid = np.zeros((14, m), np.complex64)
+        noise = np.sqrt(n0 / 2) * (rng.standard_normal((9, m)) + 1j * rng.standard_normal((9, m)))
+        grid[list(DATA_SYMBOLS)] = h * transform_precode(x).reshape(9, m) + noise
+        estimate, _ = equalize_data(grid, 0, h, n0)
+        error += np.mean(np.abs(estimate - x) ** 2, axis=1) / trials
+    measured = 1 / error
+    predicted = mi.sc_fdma_sinr(np.abs(h) ** 2 / n0)
+    assert np.allclose(10 * np.log10(measured), 10 * np.log10(predicted), atol=0.15)
+    assert np.all(predicted < 0.5 * np.mean(np.abs(h) ** 2 / n0, axis=1))  # Rayleigh: far below the mean SINR
+
+
+def test_pssch_effective_sinr_axes():
+    rng = np.random.default_rng(6)
+    sinr = 10 ** (rng.normal(8, 5, (7, 9, 24)) / 10)
+    per_symbol = mi.pssch_effective_sinr_db(sinr, 4, per_symbol=True)
+    assert per_symbol.shape == (7,)
+    assert np.allclose(per_symbol, effective_sinr_db(mi.sc_fdma_sinr(sinr), 4))
+    whole = mi.pssch_effective_sinr_db(sinr[:, 0, :], 4)
+    assert np.allclose(whole, 10 * np.log10(mi.sc_fdma_sinr(sinr[:, 0, :])))
+    # A flat allocation: the effective SINR is the SINR.
+    assert mi.pssch_effective_sinr_db(np.full(24, 10.0), 2) == pytest.approx(10.0)
+    assert mi.pscch_effective_sinr_db(np.full(24, 10.0)) == pytest.approx(10.0)
