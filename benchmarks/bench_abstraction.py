@@ -35,14 +35,17 @@ def main() -> None:
     sinr_rb = 10 ** ((mean_db[:, None] + rng.normal(0, 5, (n, 24))) / 10)
     sinr_pscch = 10 ** ((mean_db[:, None] + rng.normal(0, 5, (n, 2))) / 10)
     sinr_sym = 10 ** ((mean_db[:, None, None] + rng.normal(0, 5, (n, 9, 24))) / 10)
+    n_re = max(1, n // 5)  # per subcarrier: 9 x 288 SINRs a reception, a fifth of the receptions
+    sinr_re = 10 ** ((mean_db[:n_re, None, None] + rng.normal(0, 5, (n_re, 9, 288))) / 10)
 
     def batched(_k, sinr=sinr_rb, per_symbol=False):
-        eff = np.empty(n)
+        m = sinr.shape[0]
+        eff = np.empty(m)
         for bits in (2, 6):  # one call per modulation present
-            sel = q == bits
+            sel = q[:m] == bits
             eff[sel] = pssch_effective_sinr_db(sinr[sel], bits, per_symbol)
-        ok_sci = 1 - pscch_bler(pscch_effective_sinr_db(sinr_pscch))
-        return ok_sci * (1 - pssch_bler(mcs, 24, fmt, eff))
+        ok_sci = 1 - pscch_bler(pscch_effective_sinr_db(sinr_pscch[:m]))
+        return ok_sci * (1 - pssch_bler(mcs[:m], 24, fmt[:m], eff))
 
     def one_by_one(_k):
         out = np.empty(n)
@@ -54,15 +57,16 @@ def main() -> None:
 
     assert np.allclose(batched(0), one_by_one(0))
     rows = [
-        ("batched, one SINR per RB", median_us(batched, args.repeats)),
-        ("batched, per RB and data symbol", median_us(lambda k: batched(k, sinr_sym, True), args.repeats)),
-        ("baseline: one call per reception", median_us(one_by_one, max(3, args.repeats // 10))),
+        ("batched, one SINR per RB", n, median_us(batched, args.repeats)),
+        ("batched, per RB and data symbol", n, median_us(lambda k: batched(k, sinr_sym, True), args.repeats)),
+        ("batched, per subcarrier and symbol", n_re, median_us(lambda k: batched(k, sinr_re, True), args.repeats)),
+        ("baseline: one call per reception", n, median_us(one_by_one, max(3, args.repeats // 10))),
     ]
-    print(f"{n} receptions (24-PRB PSSCH + PSCCH each), median of {args.repeats} repeats")
-    print(f"{'':34} {'ms per call':>12} {'receptions/s':>14}")
-    for name, us in rows:
-        print(f"{name:34} {us / 1e3:12.2f} {n / (us * 1e-6):14.3e}")
-    print(f"speed-up of the batched call over the baseline: {rows[2][1] / rows[0][1]:.0f}x")
+    print(f"24-PRB PSSCH + PSCCH receptions, median of {args.repeats} repeats")
+    print(f"{'':36} {'receptions':>10} {'ms per call':>12} {'receptions/s':>14}")
+    for name, m, us in rows:
+        print(f"{name:36} {m:10d} {us / 1e3:12.2f} {m / (us * 1e-6):14.3e}")
+    print(f"speed-up of the batched call (one SINR per RB) over the baseline: {rows[3][2] / rows[0][2]:.0f}x")
 
 
 if __name__ == "__main__":

@@ -4,14 +4,14 @@ Every table: AWGN, the real receiver (DMRS channel estimation), one subchannel o
 takes N_PRB of it, the PSCCH the other 2). A PSSCH table takes two passes of `hil link`: a coarse one
 (0.5 dB steps from just below the Shannon bound of the format's spectral efficiency, 20 errors or 300
 frames a point, until a point falls below BLER 0.01) finds the waterfall, which is ~0.5 dB wide in
-AWGN; the fine one (0.1 dB steps across it, from the last coarse point where every frame failed to the first
-below 0.01) writes the table, each point ending after 100 frame errors or 1500 frames (a 10 % point: ~1000
+AWGN; the fine one (0.1 dB steps across it, from the last coarse point where every frame failed to 1 dB past
+the first below 0.01) writes the table, each point ending after 100 frame errors or 1500 frames (a 10 % point: ~1000
 frames, a relative standard error of ~10 %, a few hundredths of a dB on these slopes), until a point
 falls below BLER 0.003. The PSCCH's curve spans ~5 dB: one pass in 0.5 dB steps. Jobs run in priority order (the PSCCH, the scenarios' formats, the
 validation MCS, then the rest of the grid) and the script is resumable: a table whose file says
 `complete=true` is skipped, so an interrupted run continues where it stopped.
 
-    python benchmarks/make_bler_tables.py [--subset scenarios|all] [--workers 1] [--dry-run]
+    python benchmarks/make_bler_tables.py [--subset scenarios|all] [--workers 1] [--dry-run] [--reverse]
         [--holdout]  (the held-out 15-PRB curves of the size-interpolation test, into radio/data/bler_holdout)
 
 The grid: Rel-14 format 0 MCS 0..20 (QPSK, 16QAM) and Rel-15 format 1 MCS 21..28 (64QAM) at 4, 10, 24 and
@@ -41,6 +41,7 @@ STEP_DB, FINE_STEP_DB = 0.5, 0.1
 SPAN_DB = 14.0
 MIN_ERRORS, MAX_FRAMES, MIN_BLER = 100, 1500, 0.003
 COARSE_MIN_ERRORS, COARSE_MAX_FRAMES, COARSE_MIN_BLER = 20, 300, 0.01
+BUSY_S = 300  # an incomplete table written this recently belongs to a run still going
 
 
 def jobs(subset: str, holdout: bool) -> list[tuple[str, int, int, int, Path]]:
@@ -92,12 +93,14 @@ def command(experiment: str, mcs: int, fmt: int, n_prb: int, path: Path, workers
 
 def waterfall(coarse_csv: Path) -> str:
     """The fine pass's START:STOP:STEP: from the last coarse point where every frame failed (a point of
-    40 frames at BLER 0.93 can be 0.83 in the fine pass) to the first below 0.01."""
+    40 frames at BLER 0.93 can be 0.83 in the fine pass) to 1 dB past the first below 0.01."""
     with coarse_csv.open() as handle:
         points = [(float(r["snr_db"]), float(r["bler"])) for r in csv.DictReader(handle)]
     start = max((s for s, b in points if b >= 1.0), default=points[0][0])
     stop = min((s for s, b in points if b < COARSE_MIN_BLER and s > start), default=points[-1][0] + STEP_DB)
-    return f"{start:g}:{stop:g}:{FINE_STEP_DB:g}"
+    # 1 dB more: short blocks' waterfalls are wider than the coarse pass sees; the fine pass ends
+    # after its first point below MIN_BLER anyway.
+    return f"{start:g}:{stop + 1:g}:{FINE_STEP_DB:g}"
 
 
 def run(name: str, cmd: list[str]) -> int:
@@ -114,12 +117,19 @@ def main() -> int:
     parser.add_argument("--holdout", action="store_true", help="also the held-out 15-PRB validation curves")
     parser.add_argument("--workers", type=int, default=1, help="processes per hil link run")
     parser.add_argument("--dry-run", action="store_true", help="print the commands only")
+    parser.add_argument("--reverse", action="store_true",
+                        help="take the jobs from the end (a second run alongside the first one)")
     args = parser.parse_args()
     todo = jobs(args.subset, args.holdout)
+    if args.reverse:
+        todo = todo[::-1]
     for i, (experiment, mcs, fmt, n_prb, path) in enumerate(todo, 1):
         name = f"[{i}/{len(todo)}] {path.name}"
         if complete(path):
             print(f"{name}: complete, skipped", flush=True)
+            continue
+        if path.exists() and time.time() - path.stat().st_mtime < BUSY_S:
+            print(f"{name}: being written by another run, skipped", flush=True)
             continue
         coarse_range = snr_range(experiment, mcs, fmt, n_prb)
         if args.dry_run:

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 import time
+
+import numpy as np
 from pathlib import Path
 
 from radio.abstraction import validation
@@ -27,7 +29,11 @@ def main() -> int:
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--frames", type=int, default=200, help="frames per SNR point")
     parser.add_argument("--only", default=None, help="one curve name")
+    parser.add_argument("--report", action="store_true", help="only print the comparison of the shipped curves")
     args = parser.parse_args()
+    if args.report:
+        report()
+        return 0
     for (mcs, fmt) in CURVE_FORMATS:
         for kmh in CURVE_SPEEDS_KMH:
             name = curve_name(mcs, fmt, kmh)
@@ -44,7 +50,33 @@ def main() -> int:
                     "command": f"python benchmarks/make_validation_curves.py --only {name} --frames {args.frames}"}
             validation.write_records(path, meta, records)
             print(f"{name}: done in {time.monotonic() - started:.0f} s", flush=True)
+    report()
     return 0
+
+
+def report() -> None:
+    """The 10 %-BLER SNR errors (measured minus predicted, dB) per curve, granularity and coefficient."""
+    from radio.abstraction.doppler import ESTIMATION_ERROR_COEFFICIENT
+
+    best, cost = validation.fit_estimation_coefficient(OUT)
+    print("fit of the estimation-error coefficient (sum of squared errors, dB^2, 3/60/140 km/h, per RE):")
+    print("  " + ", ".join(f"c={c:g}: {v:.2f}" for c, v in cost.items()) + f"  -> best {best:g}"
+          f" (shipped: {ESTIMATION_ERROR_COEFFICIENT:g})")
+    c = ESTIMATION_ERROR_COEFFICIENT
+    print(f"{'curve':<22} {'measured':>8}  {'re c=0':>7} {'re':>6} {'rb':>6} {'rb_sf':>6} {'no ICI':>7} {'OFDM':>6}")
+    for (mcs, fmt) in CURVE_FORMATS:
+        for kmh in CURVE_SPEEDS_KMH:
+            meta, rec = validation.load_curve(mcs, fmt, kmh, OUT)
+            snr, measured, _ = validation.curves(rec, np.zeros(len(rec)))
+            cols = [validation.curve_error_db(meta, rec, "re", 0.0)] + [
+                validation.curve_error_db(meta, rec, g, c) for g in validation.GRANULARITIES]
+            for key in ("pssch_re_no_ici_db", "pssch_ofdm_re_db"):
+                loss = validation.loss_from(rec, mcs, CURVE_N_PRB, fmt, [r[key] for r in rec],
+                                            [r["pscch_re_c0_db"] for r in rec])
+                s, m, p = validation.curves(rec, loss)
+                cols.append(validation.snr_at_bler(s, m) - validation.snr_at_bler(s, p))
+            print(f"{curve_name(mcs, fmt, kmh):<22} {validation.snr_at_bler(snr, measured):8.2f}  "
+                  + " ".join(f"{v:+6.2f}" for v in cols))
 
 
 if __name__ == "__main__":

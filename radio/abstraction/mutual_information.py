@@ -22,6 +22,7 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from radio import modulation
 
@@ -140,11 +141,32 @@ def sc_fdma_sinr(sinr_linear, axis: int = -1) -> np.ndarray:
     (1 + SINR_k) (e.g. Sesia, Toufik & Baker, "LTE - The UMTS Long Term Evolution", §15.4.3 / SC-FDMA).
     Frequency-selective fading is thus seen by the decoder through one SINR per symbol, not per
     subcarrier: MIESM over the subcarriers of a DFT-spread symbol would be optimistic."""
-    x = np.asarray(sinr_linear, dtype=np.float64)
-    if np.any(x < 0) or np.any(np.isnan(x)):
+    x = np.moveaxis(np.asarray(sinr_linear, dtype=np.float64), axis, -1)
+    rows = np.ascontiguousarray(x.reshape(-1, x.shape[-1]) if x.ndim else x.reshape(1, 1))
+    if rows.shape[1] == 0:
+        raise ValueError("sc_fdma_sinr needs at least one subcarrier")
+    out = _sc_fdma_rows(rows)
+    if np.isnan(out).any():
         raise ValueError("SINRs must be non-negative linear power ratios (not dB)")
-    g = np.minimum(np.mean(x / (1.0 + x), axis=axis), 1.0 - 1e-15)
-    return g / (1.0 - g)
+    return out.reshape(x.shape[:-1]) if x.ndim else out[0]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _sc_fdma_rows(x: np.ndarray) -> np.ndarray:
+    # One pass per row; NaN for a row holding a negative or NaN SINR (the caller's error).
+    out = np.empty(x.shape[0])
+    m = x.shape[1]
+    for r in range(x.shape[0]):
+        acc = 0.0
+        bad = False
+        for k in range(m):
+            v = x[r, k]
+            if not v >= 0.0:
+                bad = True
+            acc += v / (1.0 + v)
+        g = min(acc / m, 1.0 - 1e-15)
+        out[r] = np.nan if bad else g / (1.0 - g)
+    return out
 
 
 def pssch_effective_sinr_db(sinr_linear, bits_per_symbol: int, per_symbol: bool = False,

@@ -13,8 +13,9 @@ Three granularities of the effective SINR are recorded, for the system level to 
 - "re": every data RE (9 symbols x 12 N_PRB), the reference;
 - "rb": the mean channel power per RB and data symbol (what a per-RB SINR sees);
 - "rb_subframe": the mean channel power per RB over the subframe (one SINR per RB per reception).
-Inter-carrier interference (the channel's change within a symbol) is left out, as the system level
-leaves it out: at 280 km/h it is ~-20 dB of the signal (f_d T_symbol = 0.02).
+Inter-carrier interference (the channel's change within a symbol) is added as noise of
+radio.abstraction.doppler.ici_power_fraction times the symbol's mean channel power over the
+allocation (-23.7 dB at 140 km/h: 2 dB for 64QAM near 21 dB).
 
 Each frame is one batch of one frame (radio.linklevel.run_batch with frames_per_batch = 1), so every
 frame draws its own channel and the records are the same whatever the number of worker processes.
@@ -29,16 +30,19 @@ from pathlib import Path
 
 import numpy as np
 
+from radio.abstraction.doppler import estimation_error_fraction, ici_power_fraction
 from radio.abstraction.mutual_information import effective_sinr_db, pscch_effective_sinr_db, pssch_effective_sinr_db
 from radio.abstraction.tables import pscch_bler, pssch_bler
-from radio.linklevel import LinkConfig, genie_channel, pssch_format_of, run_batch
+from radio.channel.fading import doppler_hz
+from radio.linklevel import CARRIER_HZ, LinkConfig, genie_channel, pssch_format_of, run_batch
 from radio.numerology import DATA_SYMBOLS, NUMEROLOGY_20MHZ, SUBCARRIERS_PER_RB
 from radio.sidelink.pool import SubchannelConfig
 from radio.sidelink.pscch import PSCCH_SUBCARRIERS
 
 GRANULARITIES = ("re", "rb", "rb_subframe")
-# MIESM calibration factors recorded per frame, for the fit of MIESM_BETA (fit_beta).
-BETAS = (0.5, 0.7, 1.0, 1.4, 2.0)
+# Coefficients of the Doppler-dependent estimation error recorded per frame, for its fit
+# (radio.abstraction.doppler.ESTIMATION_ERROR_COEFFICIENT).
+COEFFICIENTS = (0.0, 1.0, 2.0, 3.0, 4.0)
 TARGET_BLER = 0.1
 
 # The shipped validation curves (benchmarks/make_validation_curves.py): MCS 7 QPSK, MCS 14 16QAM and
@@ -80,6 +84,15 @@ def _frame_worker(config: LinkConfig, snr_db: float, seed: int, point: int, batc
     pssch_first = pool.pssch_first_prb(0, config.n_subchannels) * SUBCARRIERS_PER_RB
     pscch_first = pool.pscch_first_prb(0) * SUBCARRIERS_PER_RB
     snr = 10 ** (snr_db / 10)
+    fd = doppler_hz(config.speed_mps, CARRIER_HZ)
+    ici = float(ici_power_fraction(fd, config.doppler_spectrum))
+    q = fmt.modulation_order
+
+    def sinr(power: np.ndarray, coefficient: float = 0.0, with_ici: bool = True) -> np.ndarray:
+        # ICI and estimation error: fractions of the wanted signal's mean power over the allocation.
+        extra = (ici if with_ici else 0.0) + float(estimation_error_fraction(fd, coefficient))
+        return snr * power / (1.0 + snr * extra * power.mean(axis=-1, keepdims=True))
+
     records = []
     for b in batches:
         seen: dict = {}
@@ -87,15 +100,16 @@ def _frame_worker(config: LinkConfig, snr_db: float, seed: int, point: int, batc
         h = genie_channel(seen["channel"], NUMEROLOGY_20MHZ, seen["start_sample"])
         record = {"snr_db": snr_db, "point": point, "batch": b, "sci_ok": int(seen["sci_ok"]), "ok": int(seen["ok"])}
         pssch_power = _channel_power(h, pssch_first, fmt.n_subcarriers)
-        for name, power in pssch_power.items():
-            for beta in BETAS:
-                record[f"pssch_{name}_b{beta:g}_db"] = float(
-                    pssch_effective_sinr_db(snr * power, fmt.modulation_order, power.ndim == 2, beta))
-        # For comparison: MIESM over every RE, as if the PSSCH were OFDM (no DFT spreading).
-        record["pssch_ofdm_re_db"] = float(effective_sinr_db(snr * pssch_power["re"], fmt.modulation_order, axis=None))
-        for name, power in _channel_power(h, pscch_first, PSCCH_SUBCARRIERS).items():
-            record[f"pscch_{name}_db"] = float(pscch_effective_sinr_db(snr * power, power.ndim == 2))
-        records.append(record)
+        pscch_power = _channel_power(h, pscch_first, PSCCH_SUBCARRIERS)
+        for c in COEFFICIENTS:
+            for name, power in pssch_power.items():
+                record[f"pssch_{name}_c{c:g}_db"] = pssch_effective_sinr_db(sinr(power, c), q, power.ndim == 2)
+            record[f"pscch_re_c{c:g}_db"] = pscch_effective_sinr_db(sinr(pscch_power["re"], c), True)
+        # For comparison: MIESM beta 0.5, no ICI, and MIESM over every RE as if the PSSCH were OFDM.
+        record["pssch_re_beta0.5_db"] = pssch_effective_sinr_db(sinr(pssch_power["re"]), q, True, 0.5)
+        record["pssch_re_no_ici_db"] = pssch_effective_sinr_db(sinr(pssch_power["re"], 0.0, False), q, True)
+        record["pssch_ofdm_re_db"] = effective_sinr_db(sinr(pssch_power["re"]), q, axis=None)
+        records.append({k: (round(float(v), 3) if k.endswith("_db") else v) for k, v in record.items()})
     return records
 
 
@@ -116,16 +130,21 @@ def record_frames(config: LinkConfig, snrs_db, frames: int, seed: int = 1, worke
 
 
 def predicted_loss(records: list[dict], mcs: int, n_prb: int, transmission_format: int,
-                   granularity: str = "re", beta: float = 1.0) -> np.ndarray:
-    """Per-frame loss probability the abstraction predicts: 1 - (1 - PSCCH BLER)(1 - PSSCH BLER), the
-    PSSCH's effective SINR with the MIESM factor beta (one of BETAS)."""
+                   granularity: str = "re", coefficient: float = 0.0) -> np.ndarray:
+    """Per-frame loss probability the abstraction predicts: 1 - (1 - PSCCH BLER)(1 - PSSCH BLER), with
+    the estimation-error coefficient (one of COEFFICIENTS) and the PSSCH SINRs at a granularity."""
     if granularity not in GRANULARITIES:
         raise ValueError(f"granularity must be one of {GRANULARITIES}, got {granularity!r}")
-    if beta not in BETAS:
-        raise ValueError(f"beta must be one of the recorded {BETAS}, got {beta!r}")
-    pssch = np.array([r[f"pssch_{granularity}_b{beta:g}_db"] for r in records])
-    pscch = np.array([r[f"pscch_{granularity}_db"] for r in records])
-    return 1 - (1 - pscch_bler(pscch)) * (1 - pssch_bler(mcs, n_prb, transmission_format, pssch))
+    if coefficient not in COEFFICIENTS:
+        raise ValueError(f"coefficient must be one of the recorded {COEFFICIENTS}, got {coefficient!r}")
+    pssch = np.array([r[f"pssch_{granularity}_c{coefficient:g}_db"] for r in records])
+    pscch = np.array([r[f"pscch_re_c{coefficient:g}_db"] for r in records])
+    return loss_from(records, mcs, n_prb, transmission_format, pssch, pscch)
+
+
+def loss_from(records, mcs, n_prb, transmission_format, pssch_db, pscch_db) -> np.ndarray:
+    return 1 - (1 - pscch_bler(np.asarray(pscch_db))) * (1 - pssch_bler(mcs, n_prb, transmission_format,
+                                                                          np.asarray(pssch_db)))
 
 
 def curves(records: list[dict], predicted: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -158,7 +177,7 @@ def write_records(path: Path, meta: dict, records: list[dict]) -> None:
         writer = csv.DictWriter(handle, fieldnames=list(records[0]))
         writer.writeheader()
         for r in records:
-            writer.writerow({k: (f"{v:.6f}" if isinstance(v, float) else v) for k, v in r.items()})
+            writer.writerow({k: (f"{v:.3f}" if isinstance(v, float) else v) for k, v in r.items()})
 
 
 def read_records(path: Path) -> tuple[dict, list[dict]]:
@@ -173,3 +192,26 @@ def read_records(path: Path) -> tuple[dict, list[dict]]:
     records = [{k: (float(v) if "." in v or "e" in v else int(v)) for k, v in row.items()}
                for row in csv.DictReader(lines)]
     return meta, records
+
+
+FIT_SPEEDS_KMH = (3, 60, 140)  # the coefficient's fit; 280 km/h is left out of it, a check
+
+
+def load_curve(mcs: int, fmt: int, kmh: float, directory: Path | None = None) -> tuple[dict, list[dict]]:
+    directory = directory or Path(__file__).resolve().parent.parent / "data" / "abstraction_validation"
+    return read_records(directory / f"{curve_name(mcs, fmt, kmh)}.csv")
+
+
+def curve_error_db(meta: dict, records: list[dict], granularity: str = "re", coefficient: float = 0.0) -> float:
+    """Measured minus predicted SNR of 10 % BLER (positive: the abstraction is optimistic)."""
+    mcs, fmt, n_prb = int(meta["mcs"]), int(meta["transmission_format"]), int(meta["n_prb"])
+    snr, measured, predicted = curves(records, predicted_loss(records, mcs, n_prb, fmt, granularity, coefficient))
+    return snr_at_bler(snr, measured) - snr_at_bler(snr, predicted)
+
+
+def fit_estimation_coefficient(directory: Path | None = None) -> tuple[float, dict]:
+    """The recorded coefficient that minimises the sum of squared 10 %-BLER errors over the curves at
+    FIT_SPEEDS_KMH (granularity "re"), and that sum for each coefficient."""
+    loaded = [load_curve(m, f, v, directory) for (m, f) in CURVE_FORMATS for v in FIT_SPEEDS_KMH]
+    cost = {c: sum(curve_error_db(meta, rec, "re", c) ** 2 for meta, rec in loaded) for c in COEFFICIENTS}
+    return min(cost, key=cost.get), cost
