@@ -69,3 +69,19 @@ def test_bad_requests_name_what_is_wrong():
     with pytest.raises(ValueError, match="coefficient"):
         validation.predicted_loss(records, 7, 24, 0, "re", 2.5)
     assert np.isnan(validation.snr_at_bler([0, 1], [0.05, 0.01]))
+
+
+def test_run_batch_observer_sees_every_frame_and_changes_nothing():
+    from dataclasses import replace
+
+    from radio.channel.fading import FadingChannel
+    from radio.linklevel import run_batch
+
+    config = replace(validation.curve_config(7, 0, 60), frames_per_batch=3)
+    seen = []
+    with_observer = run_batch(config, 6.0, 1, 0, 0, observe=lambda **kw: seen.append(kw))
+    without = run_batch(config, 6.0, 1, 0, 0)
+    assert (with_observer.frames, with_observer.frame_errors) == (without.frames, without.frame_errors) == (3, len(
+        [s for s in seen if not s["ok"]]))
+    assert [s["start_sample"] for s in seen] == [0, 307200, 614400]  # 10 ms apart
+    assert all(isinstance(s["channel"], FadingChannel) for s in seen)
