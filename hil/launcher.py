@@ -229,14 +229,18 @@ def _supervise(processes, reader, signals, scenario, run_dir, done, warm_files) 
     return RunOutcome(code, message, run_dir, metrics)
 
 
-def write_results(scenario: Scenario, run_dir: Path, code: int, completed: int, collisions=None) -> dict:
-    """metrics.json and the plots of a run directory whose logs cover `completed` subframes (either
-    level of detail writes the same logs); collisions: the world's list, None without a world,
-    "unreadable" when its file was."""
-    from hil.plots import plot_prr_by_distance, plot_status, plot_trajectory
-    from hil.results import compute_metrics, compute_status_metrics, json_safe
+def write_results(scenario: Scenario, run_dir: Path, code: int, completed: int, collisions=None,
+                  link_range_m: float | None = None) -> dict:
+    """metrics.json, the metric tables (prr_by_distance.csv, packet_delay.csv, update_delay.csv,
+    data_age.csv, cbr.csv) and the plots (prr_by_distance.png, cdf.png, ...) of a run directory whose
+    logs cover `completed` subframes (either level of detail writes the same logs); collisions: the
+    world's list, None without a world, "unreadable" when its file was; link_range_m: the range of the
+    links whose update delay and data age count (None: hil.results.LINK_RANGE_M)."""
+    from hil.plots import plot_cdfs, plot_prr_by_distance, plot_status, plot_trajectory
+    from hil.results import LINK_RANGE_M, analyse_run, compute_status_metrics, json_safe, write_tables
 
-    metrics = compute_metrics(scenario, run_dir, completed)
+    analysis = analyse_run(scenario, run_dir, completed, LINK_RANGE_M if link_range_m is None else link_range_m)
+    metrics = analysis.metrics
     metrics["complete"] = code == 0
     metrics["subframes_done"] = completed
     status = compute_status_metrics(scenario, run_dir)
@@ -248,8 +252,11 @@ def write_results(scenario: Scenario, run_dir: Path, code: int, completed: int, 
     if collisions is not None:
         metrics["collisions"] = None if collisions == "unreadable" else collisions
     (run_dir / "metrics.json").write_text(json.dumps(json_safe(metrics), indent=2, allow_nan=False))
+    write_tables(analysis, run_dir)
     if metrics["attempts"]:
-        plot_prr_by_distance(metrics, run_dir / "prr_by_distance.png", scenario.name)
+        plot_prr_by_distance(metrics, run_dir / "prr_by_distance.png", scenario.name, analysis.prr_rows)
+    if any(h.sum() for h in analysis.histograms.values()) or analysis.cbr.size:
+        plot_cdfs(analysis.histograms, analysis.cbr[:, 2], run_dir / "cdf.png", scenario.name)
     if (run_dir / "trajectory.csv").exists():
         plot_trajectory(run_dir / "trajectory.csv", run_dir / "trajectory.png", scenario.name)
     return metrics

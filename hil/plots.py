@@ -51,20 +51,80 @@ def _title(s: dict) -> str:
             f"R={s['code_rate']:.2f}), {channel}")
 
 
-def plot_prr_by_distance(metrics: dict, path: Path, title: str) -> Path:
-    """Packet reception ratio against sender-receiver distance, with the number of attempts per bin."""
+LOSS_LABELS = {"half_duplex": "half duplex", "collision_sci_lost": "collision, SCI lost",
+               "collision_data_lost": "collision, data lost after the SCI",
+               "propagation_sci_lost": "propagation, SCI lost", "propagation_data_lost": "propagation, data lost after the SCI"}
+
+
+def plot_prr_by_distance(metrics: dict, path: Path, title: str, rows: list[dict] | None = None) -> Path:
+    """Packet reception ratio against sender-receiver distance (50 m bins, with the number of attempts
+    per bin). With `rows` (hil.results prr_by_distance.csv rows, with their per-outcome counts), the
+    20 m bins too and, below, the share of the attempts of each 50 m bin lost to each cause."""
     bins = metrics["prr_by_distance"]
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, axes = plt.subplots(2 if rows else 1, 1, figsize=(7, 7.5 if rows else 4.5), sharex=True, squeeze=False)
+    ax = axes[0, 0]
+    if rows:
+        fine = [r for r in rows if r["bin_m"] == 20.0]
+        ax.plot([(r["from_m"] + r["to_m"]) / 2 for r in fine], [r["prr"] for r in fine], ".-", lw=0.8,
+                color="C1", label="20 m bins")
     centres = [(b["from_m"] + b["to_m"]) / 2 for b in bins]
-    ax.plot(centres, [b["prr"] for b in bins], "o-")
+    ax.plot(centres, [b["prr"] for b in bins], "o-", color="C0", label="50 m bins")
     for x, b in zip(centres, bins):
         ax.annotate(str(b["attempts"]), (x, b["prr"]), textcoords="offset points", xytext=(0, 6), fontsize=7, ha="center")
-    ax.set_xlabel("distance (m)")
     ax.set_ylabel("packet reception ratio")
     ax.set_ylim(-0.02, 1.05)
     ax.grid(True, alpha=0.3)
     losses = ", ".join(f"{k} {v}" for k, v in metrics["losses"].items())
     ax.set_title(f"{title}: PRR {metrics['prr']:.3f} (losses: {losses})", fontsize=9)
+    if rows:
+        ax.legend(fontsize=8)
+        coarse = [r for r in rows if r["bin_m"] == 50.0]
+        share_ax = axes[1, 0]
+        left = [r["from_m"] for r in coarse]
+        bottom = [0.0] * len(coarse)
+        for i, (key, label) in enumerate(LOSS_LABELS.items()):
+            share = [r[key] / r["attempts"] for r in coarse]
+            share_ax.bar(left, share, width=50.0, bottom=bottom, align="edge", color=f"C{i + 2}", label=label)
+            bottom = [b + s for b, s in zip(bottom, share)]
+        share_ax.set_ylabel("share of the attempts lost")
+        share_ax.set_ylim(0, 1.02)
+        share_ax.grid(True, alpha=0.3)
+        share_ax.legend(fontsize=7, loc="upper left")
+    axes[-1, 0].set_xlabel("distance (m)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_cdfs(histograms: dict, cbr, path: Path, title: str) -> Path:
+    """Empirical CDFs of packet delay, update delay and data age (histograms: {name: counts per ms},
+    hil.results TIMELINESS) and of the vehicles' CBR samples (a sequence of ratios)."""
+    import numpy as np
+
+    fig, axes = plt.subplots(2, 2, figsize=(9, 6.5))
+    panels = [("packet_delay", "packet delay (ms)"), ("update_delay", "update delay (ms)"),
+              ("data_age", "data age (ms)")]
+    for ax, (name, label) in zip(axes.flat, panels):
+        counts = np.asarray(histograms.get(name, []))
+        total = counts.sum()
+        if total:
+            values = np.flatnonzero(counts)
+            ax.step(values, np.cumsum(counts[values]) / total, where="post")
+        ax.set_xlabel(label)
+        ax.set_title(f"{label.split(' (')[0]}: {int(total)} samples", fontsize=9)
+    ax = axes[1, 1]
+    cbr = np.sort(np.asarray(cbr, float))
+    if cbr.size:
+        ax.step(cbr, np.arange(1, cbr.size + 1) / cbr.size, where="post")
+    ax.set_xlabel("channel busy ratio (36.214 5.1.30)")
+    ax.set_xlim(-0.02, 1.02)
+    ax.set_title(f"CBR every 100 ms per vehicle: {cbr.size} samples", fontsize=9)
+    for ax in axes.flat:
+        ax.set_ylabel("CDF")
+        ax.set_ylim(0, 1.02)
+        ax.grid(True, alpha=0.3)
+    fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
