@@ -27,6 +27,8 @@ exact distributions):
 - data age (age of information): every 100 ms (t = 100, 200, ...), on each link within
   `link_range_m` at t that has received at least once before t: t - the newest created_subframe
   received in a subframe before t (so it equals the packet delay just after a reception).
+- an `rx` row whose created_subframe is empty, negative or after its subframe times nothing (counted
+  as `rx_rows_untimed`); a row repeating the peer's previous seq is not a new packet.
 - CBR: the `cbr` rows (36.214 §5.1.30, node.mac.SpsMac.channel_busy_ratio), one per vehicle every
   100 ms, NaN rows (nothing sensed) left out.
 Percentiles are the nearest rank (numpy's "inverted_cdf": the smallest value whose CDF reaches q).
@@ -56,6 +58,7 @@ OUTCOMES = ("received", "half_duplex", "collision_sci_lost", "collision_data_los
 EVENTS = ("tx", "rx", "pssch_crc_fail", "cbr", "end")  # codes 1..5 in parsed logs; 0: any other event
 TX, RX, CRC_FAIL, CBR, END = range(1, 6)
 TIMELINESS = ("packet_delay", "update_delay", "data_age")  # <name>.csv: <name>_ms, count
+_MISSING = -(1 << 62)  # an empty integer field
 
 
 # ---- reading the logs -------------------------------------------------------------------------------
@@ -74,6 +77,12 @@ def _parse_number(buf, s, e):
     exponent, or nan / inf. Up to 17 significant digits are kept (a float64 holds no more)."""
     if s == e:
         return np.nan, True
+    mantissa, j = 0, s
+    while j < e and 48 <= buf[j] <= 57:  # the common case first: a plain non-negative integer
+        mantissa = mantissa * 10 + (buf[j] - 48)
+        j += 1
+    if j == e and e - s <= 17:
+        return float(mantissa), True
     i, negative = s, False
     if buf[i] == 45 or buf[i] == 43:  # - +
         negative = buf[i] == 45
@@ -126,68 +135,102 @@ def _parse_number(buf, s, e):
 
 
 @numba.njit(cache=True)
-def _parse_rows(buf, start, n_fields, columns, event_field, names, name_ends, wanted, out, events):
+def _parse_int(buf, s, e):
+    """(value, ok) of the ASCII integer buf[s:e] (an optional minus, at most 18 digits); _MISSING for an
+    empty field."""
+    if s == e:
+        return _MISSING, True
+    i, negative = s, buf[s] == 45
+    if negative:
+        i += 1
+    if i == e or e - i > 18:
+        return 0, False
+    value = 0
+    while i < e:
+        d = buf[i]
+        if d < 48 or d > 57:
+            return 0, False
+        value = value * 10 + (d - 48)
+        i += 1
+    return (-value if negative else value), True
+
+
+@numba.njit(cache=True)
+def _parse_rows(buf, start, n_fields, columns, first_field, event_field, names, name_ends, needed, last_field,
+                is_float, out, float_out, events):
     """Parses the rows of a flat CSV body buf[start:] (every line ends in \\n; \\r\\n too) into out
-    (one row per kept line, columns[f] >= 0 the out column of field f) and events (the code of the
+    (int64, _MISSING where empty) or float_out (where is_float: NaN where empty) (column-major: out[o]
+    is column o, one entry per kept line; columns[f] >= 0 the out column of field f; column 0 an
+    integer) and events (the code of the
     event field: 1 + the index in names, 0 for another name). A line with fewer fields than the header
     is dropped (as csv.DictReader leaves None in it), a blank line skipped, and only rows whose event
-    code is wanted kept. Returns (rows kept, the largest value of out column 0 over every parsed line,
-    the 1-based line number of a malformed number or 0, its field)."""
-    starts = np.empty(n_fields, np.int64)
-    ends = np.empty(n_fields, np.int64)
-    n_out, n_names = out.shape[1], name_ends.shape[0]
+    code is wanted kept (needed[code]: the out columns its rows need, any of them; last_field[code]:
+    the last field of those, -1 if the event is not wanted): the rest of a line past it is only
+    scanned for its commas (first_field: the field of out column 0, -1 if none, read in every line).
+    Returns (rows kept, the largest value of out column 0 over every full line, the 1-based line
+    number of a malformed number or 0, its field)."""
+    n_names = name_ends.shape[0]
     row, line, pos, n = 0, 1, start, buf.shape[0]
-    top = -np.inf
+    top = _MISSING
     while pos < n:
         line += 1
-        eol = pos
-        while buf[eol] != 10:
-            eol += 1
-        stop = eol - 1 if eol > pos and buf[eol - 1] == 13 else eol
-        f, s = 0, pos
-        if stop > pos:
-            for i in range(pos, stop + 1):
-                if i == stop or buf[i] == 44:
-                    if f < n_fields:
-                        starts[f] = s
-                        ends[f] = i
-                    f += 1
-                    s = i + 1
-        next_pos = eol + 1
-        if f < n_fields:  # blank or short
-            pos = next_pos
-            continue
-        code = 0
-        if event_field >= 0:
-            s, e = starts[event_field], ends[event_field]
-            begin = 0
-            for c in range(n_names):
-                if name_ends[c] - begin == e - s:
-                    same = True
-                    for j in range(e - s):
-                        if names[begin + j] != buf[s + j]:
-                            same = False
+        i, f, code, keep, first = pos, 0, 0, True, _MISSING
+        for o in range(out.shape[0]):  # this row's empty fields (the caller's arrays are not filled)
+            out[o, row] = _MISSING
+            if float_out.shape[1]:
+                float_out[o, row] = np.nan
+        known = event_field < 0  # the event of the line
+        while True:  # one field
+            s = i
+            while buf[i] != 44 and buf[i] != 10:
+                i += 1
+            e = i - 1 if buf[i] == 10 and i > s and buf[i - 1] == 13 else i
+            if f == event_field:
+                begin = 0
+                for c in range(n_names):
+                    if name_ends[c] - begin == e - s:
+                        same = True
+                        for j in range(e - s):
+                            if names[begin + j] != buf[s + j]:
+                                same = False
+                                break
+                        if same:
+                            code = c + 1
                             break
-                    if same:
-                        code = c + 1
-                        break
-                begin = name_ends[c]
-        keep = wanted[code]
-        for f in range(n_fields):
-            o = columns[f]
-            if o < 0 or (o > 0 and not keep):
-                continue
-            value, ok = _parse_number(buf, starts[f], ends[f])
-            if not ok:
-                return row, top, line, f
-            if o == 0 and value > top:
-                top = value
+                    begin = name_ends[c]
+                keep = last_field[code] >= 0
+                known = True
+            elif f < n_fields and columns[f] >= 0 and (columns[f] == 0 or (keep and needed[code, columns[f]])):
+                o = columns[f]
+                if is_float[o]:
+                    value, ok = _parse_number(buf, s, e)
+                    float_out[o, row] = value
+                else:
+                    whole, ok = _parse_int(buf, s, e)
+                    out[o, row] = whole
+                    if o == 0:
+                        first = whole
+                if not ok:
+                    return row, top, line, f
+            f += 1
+            if buf[i] == 10:
+                break
+            i += 1
+            if known and f > last_field[code] and first_field < f:
+                while buf[i] != 10:  # nothing more wanted: count the remaining fields only
+                    if buf[i] == 44:
+                        f += 1
+                    i += 1
+                f += 1
+                break
+        blank = i == pos or (i == pos + 1 and buf[pos] == 13)
+        if not blank and f >= n_fields:
+            if first > top:
+                top = first
             if keep:
-                out[row, o] = value
-        if keep:
-            events[row] = code
-            row += 1
-        pos = next_pos
+                events[row] = code
+                row += 1
+        pos = i + 1
     return row, top, 0, 0
 
 
@@ -195,66 +238,96 @@ _NAME_BYTES = np.frombuffer("".join(EVENTS).encode(), np.uint8)
 _NAME_ENDS = np.cumsum([len(e) for e in EVENTS]).astype(np.int64)
 
 
+@numba.njit(cache=True)
+def _newlines(buf):
+    """(number of \\n in buf, index of the first, index of the last; -1 without)."""
+    count = 0
+    for i in range(buf.shape[0]):  # a plain sum: LLVM vectorises it
+        count += buf[i] == 10
+    first, last = 0, buf.shape[0] - 1
+    while first < buf.shape[0] and buf[first] != 10:
+        first += 1
+    while last >= 0 and buf[last] != 10:
+        last -= 1
+    return count, (first if count else -1), last
+
+
 @dataclass
 class _Table:
-    """Columns of a parsed log (float64; NaN where a field was empty), the event code per row, and the
-    largest first column over every row, kept or not (nan without rows)."""
+    """Columns of a parsed log (int64 with _MISSING where a field was empty, or float64 with NaN), the
+    event code per row, and the largest first column over every full row, kept or not (None without)."""
 
     columns: dict
     events: np.ndarray
-    top: float
+    top: int | None
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.columns[name]
 
 
-def _read_table(path: Path, names: tuple[str, ...], keep_events=None, optional=()) -> _Table:
-    """The columns `names` of a CSV log as float arrays, only rows whose event is in keep_events (codes;
-    None: every row); names[0] is the one whose maximum over all rows is returned. A missing column of
-    `optional` reads as empty; any other missing column, or a field that is not a number, is an error
-    naming the file, line and column. A last line cut off mid-write is dropped, as in _read_log."""
-    data = path.read_bytes()
-    data = data[:data.rfind(b"\n") + 1]
-    header_end = data.find(b"\n")
-    header = data[:header_end].decode("utf-8", "replace").rstrip("\r").split(",") if header_end >= 0 else []
+def _read_table(path: Path, names: tuple[str, ...], keep_events=None, optional=(), needs=None, floats=()) -> _Table:
+    """The columns `names` of a CSV log (integers, but those in `floats`), only rows whose event is in
+    keep_events (codes; None: every row); names[0] is read in every row and its maximum over all rows
+    returned. needs ({code: names}) limits what a kept event's rows read (the rest is empty). A missing
+    column of `optional` reads as empty; any other missing column, or a field that is not a number, is
+    an error naming the file, line and column. A last line cut off mid-write is dropped, as in _read_log."""
+    buf = np.fromfile(path, np.uint8)  # writable: numba reads a read-only buffer at half the speed
+    count, header_end, last = _newlines(buf)
+    buf = buf[:last + 1]
+    header = bytes(buf[:header_end]).decode("utf-8", "replace").rstrip("\r").split(",") if header_end >= 0 else []
     columns = np.full(len(header), -1, np.int64)
     for o, name in enumerate(names):
         if name in header:
             columns[header.index(name)] = o
         elif name not in optional and header:
             raise ValueError(f"{path}: no column {name!r} in its header {header}")
-    wanted = np.zeros(len(EVENTS) + 1, np.bool_)
-    if keep_events is None:
-        wanted[:] = True
-    else:
-        wanted[list(keep_events)] = True
-    buf = np.frombuffer(data, np.uint8)
-    max_rows = int(np.count_nonzero(buf == 10))
-    out = np.full((max_rows, len(names)), np.nan)
-    events = np.zeros(max_rows, np.int8)
+    codes = list(range(len(EVENTS) + 1) if keep_events is None else keep_events)
+    needed = np.zeros((len(EVENTS) + 1, len(names)), np.bool_)
+    for code in codes:
+        needed[code, [names.index(n) for n in (needs or {}).get(code, names)]] = True
+    last_field = np.array([max((f for f in range(len(header)) if columns[f] >= 0 and row[columns[f]]), default=-1)
+                           if row.any() else -1 for row in needed], np.int64)
     event_field = header.index("event") if "event" in header else -1
-    if max_rows and header:
-        rows, top, bad_line, bad_field = _parse_rows(buf, header_end + 1, len(header), columns, event_field,
-                                                     _NAME_BYTES, _NAME_ENDS, wanted, out, events)
-    else:
-        rows, top, bad_line, bad_field = 0, -np.inf, 0, 0
+    if event_field >= 0:
+        last_field[codes] = np.maximum(last_field[codes], event_field)
+    is_float = np.array([name in floats for name in names], np.bool_)
+    out = _scratch("int", (len(names), count), np.int64)  # _parse_rows marks each row's empty fields
+    float_out = _scratch("float", (len(names), count if floats else 0), np.float64)
+    events = np.zeros(count, np.int8)
+    rows, top, bad_line, bad_field = 0, _MISSING, 0, 0
+    if count > 1 and header:
+        first_field = int(np.flatnonzero(columns == 0)[0]) if (columns == 0).any() else -1
+        rows, top, bad_line, bad_field = _parse_rows(buf, header_end + 1, len(header), columns, first_field, event_field,
+                                                     _NAME_BYTES, _NAME_ENDS, needed, last_field, is_float, out,
+                                                     float_out, events)
     if bad_line:
-        text = data.split(b"\n")[bad_line - 1].decode("utf-8", "replace").rstrip("\r")
+        text = bytes(buf).split(b"\n")[bad_line - 1].decode("utf-8", "replace").rstrip("\r")
         raise ValueError(f"{path}: line {bad_line}: column {header[bad_field]!r} is not a number: {text!r}")
-    return _Table({name: out[:rows, o] for o, name in enumerate(names)}, events[:rows],
-                  top if top > -np.inf else math.nan)
+    return _Table({name: (float_out if is_float[o] else out)[o, :rows].copy() for o, name in enumerate(names)},
+                  events[:rows], None if top == _MISSING else int(top))
+
+
+_SCRATCH: dict = {}
+
+
+def _scratch(name: str, shape: tuple, dtype) -> np.ndarray:
+    """A work array of `shape`, the same memory from one log to the next (fresh pages for every log's
+    rows cost as much as parsing them); its content is the caller's to set."""
+    size = int(np.prod(shape))
+    held = _SCRATCH.get(name)
+    if held is None or held.size < size:
+        held = _SCRATCH[name] = np.empty(max(size, 1 << 16), dtype)
+    return held[:size].reshape(shape)
 
 
 def _ints(values: np.ndarray, what: str, path: Path, default=None) -> np.ndarray:
-    """A parsed column as int64; empty fields become `default`, or are an error naming what was empty."""
-    empty = np.isnan(values)
-    if empty.any():
-        if default is None:
-            raise ValueError(f"{path}: {what} with an empty field ({int(empty.sum())} rows)")
-        values = np.where(empty, default, values)
-    if not np.all(np.isfinite(values)) or np.any(values != np.round(values)):
-        raise ValueError(f"{path}: {what} is not an integer")
-    return values.astype(np.int64)
+    """A parsed integer column with its empty fields `default`, or an error naming what was empty."""
+    empty = values == _MISSING
+    if not empty.any():
+        return values
+    if default is None:
+        raise ValueError(f"{path}: {what} with an empty field ({int(empty.sum())} rows)")
+    return np.where(empty, default, values)
 
 
 def json_safe(value):
@@ -292,7 +365,7 @@ class _Positions:
         path = run_dir / "trajectory.csv"
         if scenario.world.kind == "none" or not path.exists():
             return
-        t = _read_table(path, ("k", "vehicle", "x_m", "y_m", "z_m"))
+        t = _read_table(path, ("k", "vehicle", "x_m", "y_m", "z_m"), floats=("x_m", "y_m", "z_m"))
         index_of = {v.id: i for i, v in enumerate(vehicles)}
         vehicle = np.array([index_of.get(v, -1) for v in _ints(t["vehicle"], "trajectory vehicle", path).tolist()],
                            np.int64)
@@ -308,6 +381,8 @@ class _Positions:
     def at(self, index, k) -> np.ndarray:
         """(n, 3) positions of vehicles `index` (scenario order: one, or (n,)) at subframes k ((n,))."""
         k = np.asarray(k, np.int64)
+        if np.ndim(index) == 0 and not self.has_table[index]:
+            return self.start[index] + self.velocity[index] * (k * 1e-3)[:, None]
         index = np.broadcast_to(np.asarray(index, np.int64), k.shape)
         out = self.start[index] + self.velocity[index] * (k * 1e-3)[:, None]
         tabled = self.has_table[index]
@@ -316,6 +391,24 @@ class _Positions:
             row = np.searchsorted(self.keys, v * _K_SPAN + k[tabled], side="right") - 1
             out[tabled] = self.xyz[np.maximum(row, self.first_row[v])]
         return out
+
+    def table_at(self, index, k) -> np.ndarray:
+        """at(index, k), or an empty (0, 3) array when no vehicle has a trajectory (the kernels then
+        compute the constant-velocity positions themselves)."""
+        return self.at(index, k) if self.keys.size else np.zeros((0, 3))
+
+    def farthest(self, done: int) -> float:
+        """A bound (m) on the distance between any two vehicles in subframes 0..done."""
+        points = [self.start, self.start + self.velocity * (done * 1e-3)]
+        if self.keys.size:
+            points.append(self.xyz)
+        points = np.concatenate(points)
+        if not points.size:
+            return 0.0
+        extent = points.max(axis=0) - points.min(axis=0)
+        if self.wrap_x_m:
+            extent[0] = min(extent[0], self.wrap_x_m / 2)
+        return float(np.sqrt((extent * extent).sum())) * (1 + 1e-9) + 1e-6
 
     def distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """|b - a| (m) of positions (..., 3) (broadcast), round the road when it wraps."""
@@ -327,15 +420,19 @@ class _Positions:
 
 # ---- the logs of one vehicle ------------------------------------------------------------------------
 
-_MISSING = -(1 << 62)  # an empty integer field where one may be empty
-_FIRST_PASS = ("subframe", "seq", "subchannel", "created_subframe", "n_subchannels", "cbr")
-_SECOND_PASS = ("subframe", "peer", "seq", "created_subframe")
+_NO_CREATED = -(1 << 31)  # an rx row's empty created_subframe, as kept
+_LOG_COLUMNS = ("subframe", "peer", "seq", "subchannel", "created_subframe", "n_subchannels", "cbr")
+_RX_COLUMNS = ("subframe", "peer", "seq", "created_subframe")
+_NEEDS = {TX: ("subframe", "seq", "subchannel", "n_subchannels"), RX: _RX_COLUMNS, CRC_FAIL: ("subframe", "subchannel"),
+          CBR: ("subframe", "cbr"), END: ("subframe",)}
+RX_CACHE_BYTES = 1 << 30  # receptions kept from the first pass to the second, beyond it read again
+_RX_ROW_BYTES = 20
 
 
 @dataclass
 class _VehicleLog:
     """What the first pass keeps of a vehicle-<id>.csv: its transmissions, CRC failures, CBR rows, `end`
-    rows and the last subframe it logged; the receptions come in the second pass (`receptions`)."""
+    rows, the last subframe it logged and, if asked, its receptions (else `receptions` reads them again)."""
 
     path: Path
     tx: dict
@@ -343,11 +440,11 @@ class _VehicleLog:
     cbr: tuple  # (subframe, cbr)
     ends: np.ndarray
     last: int
+    rx: tuple | None  # (peer id int32 (-1: not an id), seq int64, subframe int32, created int32 or _NO_CREATED)
 
     @classmethod
-    def read(cls, path: Path) -> "_VehicleLog":
-        t = _read_table(path, _FIRST_PASS, (TX, CRC_FAIL, CBR, END),
-                        optional=("created_subframe", "n_subchannels", "cbr"))
+    def read(cls, path: Path, keep_rx: bool) -> "_VehicleLog":
+        t = cls._table(path, keep_rx)
         ev, k = t.events, _ints(t["subframe"], "subframe", path)
         tx = ev == TX
         tx = {"k": k[tx], "seq": _ints(t["seq"][tx], "a tx row's seq", path),
@@ -356,18 +453,39 @@ class _VehicleLog:
         crc = ev == CRC_FAIL
         crc = (k[crc], _ints(t["subchannel"][crc], "a pssch_crc_fail row's subchannel", path))
         cbr = ev == CBR
-        last = 0 if math.isnan(t.top) else int(t.top)
-        return cls(path, tx, crc, (k[cbr], t["cbr"][cbr]), k[ev == END], last)
+        last = 0 if t.top is None else t.top
+        rx = None
+        if keep_rx:
+            mine = ev == RX
+            rx = cls._receptions(path, k[mine], t["peer"][mine], t["seq"][mine], t["created_subframe"][mine])
+        return cls(path, tx, crc, (k[cbr], t["cbr"][cbr]), k[ev == END], last, rx)
+
+    @staticmethod
+    def _table(path: Path, keep_rx: bool) -> _Table:
+        return _read_table(path, _LOG_COLUMNS, (TX, CRC_FAIL, CBR, END) + ((RX,) if keep_rx else ()),
+                           optional=("created_subframe", "n_subchannels", "cbr"), needs=_NEEDS, floats=("cbr",))
+
+    @staticmethod
+    def _receptions(path, k, peer, seq, created):
+        created = _ints(created, "an rx row's created_subframe", path, default=_MISSING)
+        if created.size and (created.max() >= 1 << 31 or k.max() >= 1 << 31):
+            raise ValueError(f"{path}: an rx row's subframe beyond 2^31")
+        peer = _ints(peer, "an rx row's peer", path)
+        return (np.where((peer >= 0) & (peer < 1 << 31), peer, -1).astype(np.int32), _ints(seq, "an rx row's seq", path),
+                k.astype(np.int32), np.where(created == _MISSING, _NO_CREATED, created).astype(np.int32))
 
     def receptions(self, index_of: np.ndarray):
-        """(peer index, seq, subframe, created_subframe) of the `rx` rows (peer index -1: not a
-        scenario vehicle)."""
-        t = _read_table(self.path, _SECOND_PASS, (RX,))
-        peer = _ints(t["peer"], "an rx row's peer", self.path)
+        """(peer index, seq, subframe, created_subframe) of the `rx` rows (int64; peer index -1: not a
+        scenario vehicle; created _NO_CREATED where empty)."""
+        rx = self.rx
+        if rx is None:
+            t = _read_table(self.path, _RX_COLUMNS, (RX,))
+            rx = self._receptions(self.path, _ints(t["subframe"], "subframe", self.path), t["peer"], t["seq"],
+                                  t["created_subframe"])
+        peer, seq, k, created = rx
         known = (peer >= 0) & (peer < index_of.size)
         peer = np.where(known, index_of[np.where(known, peer, 0)], -1)
-        return (peer, _ints(t["seq"], "an rx row's seq", self.path), _ints(t["subframe"], "subframe", self.path),
-                _ints(t["created_subframe"], "an rx row's created_subframe", self.path, default=_MISSING))
+        return peer, seq, k.astype(np.int64), created.astype(np.int64)
 
 
 def _heard_until(logs: dict, done: int) -> dict:
@@ -377,14 +495,6 @@ def _heard_until(logs: dict, done: int) -> dict:
     are surely all there. Judging the dead vehicle up to the emulator's count instead invented losses
     (issue 10: two "channel" losses, PRR 0.998 for a perfect link)."""
     return {node: min(done, max(0, log.last - 1)) for node, log in logs.items() if not log.ends.size}
-
-
-def _member(values: np.ndarray, sorted_set: np.ndarray) -> np.ndarray:
-    """values[i] in sorted_set, elementwise."""
-    if not sorted_set.size:
-        return np.zeros(values.shape, bool)
-    at = np.minimum(np.searchsorted(sorted_set, values), sorted_set.size - 1)
-    return sorted_set[at] == values
 
 
 def _collided(k: np.ndarray, sender: np.ndarray, sub: np.ndarray, n: np.ndarray) -> np.ndarray:
@@ -399,23 +509,6 @@ def _collided(k: np.ndarray, sender: np.ndarray, sub: np.ndarray, n: np.ndarray)
         out[a[hit]] = True
         out[b[hit]] = True
     return out
-
-
-class _Histogram:
-    """Counts per non-negative integer value, growing as values come."""
-
-    def __init__(self):
-        self.counts = np.zeros(0, np.int64)
-
-    def add(self, values: np.ndarray, what: str) -> None:
-        if not values.size:
-            return
-        if values.min() < 0:
-            raise ValueError(f"negative {what} ({int(values.min())} ms): a log row's subframes are inconsistent")
-        c = np.bincount(values)
-        if c.size > self.counts.size:
-            self.counts = np.pad(self.counts, (0, c.size - self.counts.size))
-        self.counts[:c.size] += c
 
 
 def histogram_stats(counts: np.ndarray) -> dict:
@@ -480,35 +573,136 @@ class _TxIndex:
         return self.order[np.repeat(lo, count) + within]
 
 
-def _attribute_crc_failures(lost: np.ndarray, key: np.ndarray, distance: np.ndarray,
-                            crc_keys: np.ndarray, crc_counts: np.ndarray) -> np.ndarray:
-    """Which of the `lost` transmissions lost their data after the SCI: those starting on the
-    (subframe, subchannel) `key` of a pssch_crc_fail row, up to as many as there are rows there, the
-    nearest first (the strongest SCI is the likeliest decoded)."""
-    out = np.zeros(lost.size, bool)
-    candidate = np.flatnonzero(lost)
-    if not candidate.size or not crc_keys.size:
-        return out
-    ck = key[candidate]
-    at = np.minimum(np.searchsorted(crc_keys, ck), crc_keys.size - 1)
-    hit = crc_keys[at] == ck
-    candidate, ck, at = candidate[hit], ck[hit], at[hit]
-    order = np.lexsort((distance[candidate], ck))
-    candidate, ck, at = candidate[order], ck[order], at[order]
-    rank = np.arange(ck.size) - np.searchsorted(ck, ck, "left")
-    out[candidate[rank < crc_counts[at]]] = True
-    return out
+@numba.njit(cache=True)
+def _distance(ax, ay, az, bx, by, bz, wrap_x_m):
+    """|b - a| (m), x the short way round a road of length wrap_x_m (0: none), as
+    radio.channel.scene.separation (numba's float % is Python's, as numpy's)."""
+    dx = bx - ax
+    if wrap_x_m:  # (dx + L/2) % L - L/2, with the % (Python's: fmod, + L if negative) only where it changes y
+        half = wrap_x_m / 2
+        y = dx + half
+        if y < 0 or y >= wrap_x_m:
+            y = np.fmod(y, wrap_x_m)
+            if y < 0:
+                y += wrap_x_m
+        dx = y - half
+    dy, dz = by - ay, bz - az
+    return math.sqrt(dx * dx + dy * dy + dz * dz)
 
 
-def _add_rows(total: np.ndarray, bins: np.ndarray, codes: np.ndarray) -> np.ndarray:
-    """total (bins x OUTCOMES counts) plus these judgements, grown to the largest bin."""
-    width = len(OUTCOMES)
-    counts = np.bincount(bins * width + codes).astype(np.int64)
-    counts = np.pad(counts, (0, -counts.size % width)).reshape(-1, width)
-    if counts.shape[0] > total.shape[0]:
-        total = np.pad(total, ((0, counts.shape[0] - total.shape[0]), (0, 0)))
-    total[:counts.shape[0]] += counts
-    return total
+@numba.njit(cache=True)
+def _position(table, row, start, velocity, vehicle, k):
+    """A vehicle's position at subframe k: table[row] when the caller looked it up (table not empty),
+    else at constant velocity, start + velocity * (k * 1e-3) as _Positions.at computes it."""
+    if table.shape[0]:
+        return table[row, 0], table[row, 1], table[row, 2]
+    t_s = k * 1e-3
+    return (start[vehicle, 0] + velocity[vehicle, 0] * t_s, start[vehicle, 1] + velocity[vehicle, 1] * t_s,
+            start[vehicle, 2] + velocity[vehicle, 2] * t_s)
+
+
+@numba.njit(cache=True)
+def _judge(r, until, a, b, sender, k, sub, collided, sender_at, receiver_at, start, velocity, wrap_x_m, received,
+           crc_k, crc_sub, crc_count, widths, bins, tally):
+    """Judges transmissions a..b-1 (whole subframes, sorted by subframe k) at receiver r, those of
+    subframes before `until` it did not send: received, half duplex (r on air in k), collision or
+    propagation, SCI lost or data lost after it (module docstring); receiver_at: r's position at each
+    (b - a rows; empty: at constant velocity from start, velocity). The CRC failures (crc_k, crc_sub: distinct, sorted; crc_count rows each) go to the
+    nearest candidates. Adds the outcome counts to tally and to bins[w, distance // widths[w]];
+    returns the CRC rows attributed, or -1 if a distance falls beyond the bins."""
+    m = b - a
+    code = np.full(m, -1, np.int8)
+    distance = np.zeros(m)
+    t = a
+    while t < b:
+        end = t
+        on_air = False
+        while end < b and k[end] == k[t]:
+            on_air |= sender[end] == r
+            end += 1
+        for u in range(t, end):
+            if sender[u] == r or k[u] >= until:
+                continue
+            x, y, z = _position(receiver_at, u - a, start, velocity, r, k[u])
+            distance[u - a] = _distance(sender_at[u, 0], sender_at[u, 1], sender_at[u, 2], x, y, z, wrap_x_m)
+            if received[u]:
+                code[u - a] = 0
+            elif on_air:
+                code[u - a] = 1
+            else:
+                code[u - a] = 2 if collided[u] else 4
+        t = end
+    attributed = 0
+    first = a
+    for c in range(np.searchsorted(crc_k, k[a]), np.searchsorted(crc_k, k[b - 1], side="right")):
+        while k[first] < crc_k[c]:  # both sorted by subframe: walk the transmissions along
+            first += 1
+        last = first
+        while last < b and k[last] == crc_k[c]:
+            last += 1
+        for _ in range(crc_count[c]):  # nearest first: the strongest SCI is the likeliest decoded
+            best = -1
+            for u in range(first, last):
+                if sub[u] == crc_sub[c] and (code[u - a] == 2 or code[u - a] == 4):
+                    if best < 0 or distance[u - a] < distance[best - a]:
+                        best = u
+            if best < 0:
+                break
+            code[best - a] += 1
+            attributed += 1
+    for u in range(m):
+        c = code[u]
+        if c < 0:
+            continue
+        tally[c] += 1
+        for w in range(widths.size):
+            j = int(distance[u] / widths[w])  # floor (distance >= 0), corrected to the exact floor
+            if j * widths[w] > distance[u]:  # of distance // width (j * width is exact for whole widths)
+                j -= 1
+            elif (j + 1) * widths[w] <= distance[u]:
+                j += 1
+            if j >= bins.shape[1]:
+                return -1
+            bins[w, j, c] += 1
+    return attributed
+
+
+@numba.njit(cache=True)
+def _timeliness(r, peer, seq, k, created, peer_at, receiver_at, start, velocity, wrap_x_m, link_range_m,
+                samples_t, at_samples, delay, update, age):
+    """Receiver r's packet delay, update delay and data age (module docstring) from its `rx` rows in
+    subframe order (peer index >= 0, 0 <= created <= k), added to the histograms delay, update, age
+    (counts per ms); peer_at, receiver_at: the two ends' positions at each row (empty: at constant
+    velocity from start, velocity); at_samples: every
+    vehicle's position at each sample instant samples_t. A row repeating the peer's previous seq is
+    not a new packet (our logs have none; a HARQ repeat would be one)."""
+    n_vehicles = at_samples.shape[1]
+    last_k = np.full(n_vehicles, -1, np.int64)
+    last_seq = np.full(n_vehicles, -1, np.int64)
+    newest = np.full(n_vehicles, -1, np.int64)
+    j = 0
+    for i in range(k.size + 1):
+        now = k[i] if i < k.size else samples_t[-1] + 1 if samples_t.size else 0
+        while j < samples_t.size and samples_t[j] <= now:  # every sample instant up to this reception
+            for p in range(n_vehicles):
+                if p != r and newest[p] >= 0 and _distance(
+                        at_samples[j, r, 0], at_samples[j, r, 1], at_samples[j, r, 2],
+                        at_samples[j, p, 0], at_samples[j, p, 1], at_samples[j, p, 2], wrap_x_m) <= link_range_m:
+                    age[samples_t[j] - newest[p]] += 1
+            j += 1
+        if i == k.size:
+            break
+        p = peer[i]
+        if last_k[p] >= 0 and seq[i] == last_seq[p]:
+            continue
+        delay[k[i] + 1 - created[i]] += 1
+        if last_k[p] >= 0:
+            ax, ay, az = _position(peer_at, i, start, velocity, p, k[i])
+            bx, by, bz = _position(receiver_at, i, start, velocity, r, k[i])
+            if _distance(ax, ay, az, bx, by, bz, wrap_x_m) <= link_range_m:
+                update[k[i] - last_k[p]] += 1
+        last_k[p], last_seq[p] = k[i], seq[i]
+        newest[p] = max(newest[p], created[i])
 
 
 CHUNK_TRANSMISSIONS = 1 << 18  # judgements are made this many transmissions at a time per receiver
@@ -545,8 +739,12 @@ def analyse_run(scenario, run_dir: Path, subframes_done: int | None = None,
     index_of = np.full(max(ids, default=0) + 1, -1, np.int64)
     index_of[ids] = np.arange(n_vehicles)
     positions = _Positions(scenario, run_dir)
-    logs = {i: _VehicleLog.read(run_dir / f"vehicle-{v}.csv") for i, v in enumerate(ids)
-            if (run_dir / f"vehicle-{v}.csv").exists()}
+    logs, cache_left = {}, RX_CACHE_BYTES
+    for i, v in enumerate(ids):
+        path = run_dir / f"vehicle-{v}.csv"
+        if path.exists():
+            logs[i] = _VehicleLog.read(path, keep_rx=cache_left > 0)
+            cache_left -= logs[i].rx[0].size * _RX_ROW_BYTES if logs[i].rx is not None else 0
     for log in logs.values():  # a vehicle stopped mid-subframe may not have logged what it received
         if log.ends.size:
             done = min(done, int(log.ends.min()))
@@ -561,18 +759,18 @@ def analyse_run(scenario, run_dir: Path, subframes_done: int | None = None,
     sender, k, seq, sub, n_sub = sender[order], k[order], seq[order], sub[order], n_sub[order]
     collided = _collided(k, sender, sub, n_sub)
     sender_at = positions.at(sender, k)
-    start_key = k * 65536 + sub  # a pssch_crc_fail row's (subframe, subchannel) names the transmission starting there
     tx_index = _TxIndex(sender, seq, n_vehicles)
     cuts = np.unique(np.searchsorted(k, k[CHUNK_TRANSMISSIONS::CHUNK_TRANSMISSIONS]))  # chunks of whole subframes
     bounds = np.concatenate(([0], cuts[cuts > 0], [k.size])).astype(np.int64)
 
+    widths = np.array(DISTANCE_BINS_M)
+    bins = np.zeros((widths.size, int(positions.farthest(done) // widths.min()) + 2, len(OUTCOMES)), np.int64)
     tally = np.zeros(len(OUTCOMES), np.int64)
-    by_bin = {w: np.zeros((0, len(OUTCOMES)), np.int64) for w in DISTANCE_BINS_M}
-    timeliness = {name: _Histogram() for name in TIMELINESS}
+    timeliness = {name: np.zeros(done + 2, np.int64) for name in TIMELINESS}
     samples_t = np.arange(SAMPLE_EVERY_MS, done + 1, SAMPLE_EVERY_MS, dtype=np.int64)
     at_samples = positions.at(np.tile(np.arange(n_vehicles), samples_t.size),
                               np.repeat(samples_t, n_vehicles)).reshape(samples_t.size, n_vehicles, 3)
-    cbr_rows, crc_failures, unattributed = [], 0, 0
+    cbr_rows, crc_failures, unattributed, untimed = [], 0, 0, 0
     empty = np.zeros(0, np.int64)
     for i in range(n_vehicles):
         until = heard_until.get(i, done)
@@ -583,40 +781,45 @@ def analyse_run(scenario, run_dir: Path, subframes_done: int | None = None,
             crc_failures += int(np.count_nonzero(crc_k < done))
             mine = crc_k < until
             crc_keys, crc_counts = np.unique(crc_k[mine] * 65536 + crc_sub[mine], return_counts=True)
-            own = np.unique(log.tx["k"])
             cbr_k, cbr = log.cbr
             keep = (cbr_k < until) & ~np.isnan(cbr)
             cbr_rows.append(np.column_stack([cbr_k[keep], np.full(keep.sum(), ids[i]), cbr[keep]]))
         else:
-            peer = rx_seq = rx_k = created = crc_keys = crc_counts = own = empty
-        # judgements, a chunk of transmissions at a time
-        heard = tx_index.find(np.where(rx_k < done, peer, -1), rx_seq)
+            peer = rx_seq = rx_k = created = crc_keys = crc_counts = empty
+        received = np.zeros(k.size, bool)
+        received[tx_index.find(np.where(rx_k < done, peer, -1), rx_seq)] = True
         attributed = 0
-        for a, b in zip(bounds[:-1], bounds[1:]):
-            judged = (sender[a:b] != i) & (k[a:b] < until)
-            if not judged.any():
+        for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
+            if a == b:
                 continue
-            received = np.zeros(b - a, bool)
-            received[heard[(heard >= a) & (heard < b)] - a] = True
-            half_duplex = _member(k[a:b], own) & ~received
-            distance = positions.distance(sender_at[a:b], positions.at(i, k[a:b]))
-            lost = judged & ~received & ~half_duplex
-            data_lost = _attribute_crc_failures(lost, start_key[a:b], distance, crc_keys, crc_counts)
-            attributed += int(data_lost.sum())
-            code = np.where(received, 0, np.where(half_duplex, 1, 2 + 2 * ~collided[a:b] + data_lost))[judged]
-            tally += np.bincount(code, minlength=len(OUTCOMES))
-            for w in DISTANCE_BINS_M:
-                by_bin[w] = _add_rows(by_bin[w], (distance[judged] // w).astype(np.int64), code)
+            got = _judge(i, until, a, b, sender, k, sub, collided, sender_at, positions.table_at(i, k[a:b]),
+                         positions.start, positions.velocity, positions.wrap_x_m, received, crc_keys // 65536, crc_keys % 65536, crc_counts,
+                         widths, bins, tally)
+            if got < 0:
+                raise RuntimeError("a distance beyond the bound of _Positions.farthest: a bug")
+            attributed += got
         unattributed += int(crc_counts.sum()) - attributed
-        _timeliness(i, peer, rx_seq, rx_k, created, until, positions, samples_t, at_samples, link_range_m,
-                    timeliness, log.path if log is not None else None)
+        ok = (peer >= 0) & (rx_k < until)
+        timed = (created >= 0) & (created <= rx_k)  # an empty or impossible created_subframe times nothing
+        untimed += int(np.count_nonzero(ok & ~timed))
+        ok &= timed
+        if ok.any():
+            peer, rx_seq, rx_k, created = peer[ok], rx_seq[ok], rx_k[ok], created[ok]
+            if np.any(np.diff(rx_k) < 0):
+                o = np.argsort(rx_k, kind="stable")
+                peer, rx_seq, rx_k, created = peer[o], rx_seq[o], rx_k[o], created[o]
+            n_samples = int(np.searchsorted(samples_t, until, side="right"))
+            _timeliness(i, peer, rx_seq, rx_k, created, positions.table_at(peer, rx_k), positions.table_at(i, rx_k),
+                        positions.start, positions.velocity, positions.wrap_x_m, link_range_m, samples_t[:n_samples], at_samples[:n_samples],
+                        *(timeliness[name] for name in TIMELINESS))
 
     attempts = int(tally.sum())
     counts = dict(zip(OUTCOMES, (int(c) for c in tally)))
     n_sub_pool = scenario.radio.n_subchannels
-    prr_rows = [_bin_row(w, b, row) for w in DISTANCE_BINS_M for b, row in enumerate(by_bin[w]) if row.sum()]
+    prr_rows = [_bin_row(w, b, row) for w, table in zip(DISTANCE_BINS_M, bins) for b, row in enumerate(table) if row.sum()]
     cbr = np.concatenate(cbr_rows) if cbr_rows else np.zeros((0, 3))
     cbr = cbr[np.lexsort((cbr[:, 1], cbr[:, 0]))] if cbr.size else cbr
+    histograms = {name: np.trim_zeros(h, "b") for name, h in timeliness.items()}
     metrics = {
         "vehicles": n_vehicles,
         "subframes_judged": done,
@@ -637,52 +840,17 @@ def analyse_run(scenario, run_dir: Path, subframes_done: int | None = None,
             "subchannel_utilisation": int(n_sub.sum()) / (done * n_sub_pool) if done else math.nan,
         },
         "link_range_m": link_range_m,
-        **{f"{name}_ms": histogram_stats(timeliness[name].counts) for name in TIMELINESS},
+        "rx_rows_untimed": untimed,
+        **{f"{name}_ms": histogram_stats(histograms[name]) for name in TIMELINESS},
         "cbr": sample_stats(cbr[:, 2]),
     }
-    return RunAnalysis(metrics, prr_rows, {name: h.counts for name, h in timeliness.items()}, cbr)
+    return RunAnalysis(metrics, prr_rows, histograms, cbr)
 
 
 def _bin_row(width: float, b: int, counts: np.ndarray) -> dict:
     attempts = int(counts.sum())
     return {"bin_m": width, "from_m": b * width, "to_m": (b + 1) * width, "attempts": attempts,
             "prr": int(counts[0]) / attempts, **dict(zip(OUTCOMES, (int(c) for c in counts)))}
-
-
-def _timeliness(i, peer, seq, k, created, until, positions, samples_t, at_samples, link_range_m, out, path):
-    """Packet delay, update delay and data age (module docstring) of receiver i's `rx` rows before
-    `until`, added to the histograms in `out`."""
-    ok = (peer >= 0) & (k < until)
-    peer, seq, k, created = peer[ok], seq[ok], k[ok], created[ok]
-    if not k.size:
-        return
-    if np.any(created == _MISSING):
-        raise ValueError(f"{path}: an rx row without created_subframe")
-    order = np.lexsort((k, seq, peer))
-    peer, seq, k, created = peer[order], seq[order], k[order], created[order]
-    first = np.ones(k.size, bool)  # the first reception of each packet
-    first[1:] = (peer[1:] != peer[:-1]) | (seq[1:] != seq[:-1])
-    peer, k, created = peer[first], k[first], created[first]
-    out["packet_delay"].add(k + 1 - created, f"packet delay at vehicle log {path}")
-    order = np.lexsort((k, peer))
-    peer, k, created = peer[order], k[order], created[order]
-    same = peer[1:] == peer[:-1]
-    later, source = k[1:][same], peer[1:][same]
-    near = positions.distance(positions.at(source, later), positions.at(i, later)) <= link_range_m
-    out["update_delay"].add((k[1:] - k[:-1])[same][near], f"update delay at vehicle log {path}")
-    n_samples = int(np.count_nonzero(samples_t <= until))
-    if not n_samples:
-        return
-    sample = k // SAMPLE_EVERY_MS  # the first sample instant after subframe k: (k // 100 + 1) * 100
-    use = sample < n_samples
-    none = np.iinfo(np.int64).min
-    newest = np.full((n_samples, at_samples.shape[1]), none, np.int64)
-    np.maximum.at(newest, (sample[use], peer[use]), created[use])
-    newest = np.maximum.accumulate(newest, axis=0)
-    near = positions.distance(at_samples[:n_samples, i:i + 1, :], at_samples[:n_samples]) <= link_range_m
-    valid = (newest > none) & near
-    valid[:, i] = False
-    out["data_age"].add((samples_t[:n_samples, None] - newest)[valid], f"data age at vehicle log {path}")
 
 
 def write_tables(analysis: RunAnalysis, run_dir: Path) -> list[Path]:

@@ -198,7 +198,7 @@ def test_a_malformed_log_is_an_error_naming_file_line_and_column(tmp_path):
     with pytest.raises(ValueError, match=r"vehicle-2\.csv: line 2: column 'seq' is not a number"):
         compute_metrics(scenario, tmp_path)
     (tmp_path / "vehicle-2.csv").write_text("subframe,event\n10,end\n")
-    with pytest.raises(ValueError, match=r"vehicle-2\.csv: no column 'seq'"):
+    with pytest.raises(ValueError, match=r"vehicle-2\.csv: no column 'peer'"):
         compute_metrics(scenario, tmp_path)
     with pytest.raises(ValueError, match="link_range_m"):
         compute_metrics(scenario, tmp_path, link_range_m=0.0)
