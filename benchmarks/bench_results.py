@@ -169,11 +169,16 @@ def peak_rss_mb() -> float:
 
 
 def bench(veh_per_km: float, duration_ms: int, out: Path) -> None:
+    """The logs are made in a child process, so this one's peak RSS is the analysis' (and imports')."""
+    import subprocess
+
     scenario = highway(veh_per_km, duration_ms)
     run_dir = out / f"{veh_per_km:g}"
     run_dir.mkdir()
     t0 = time.perf_counter()
-    rows = write_synthetic_logs(run_dir, scenario)
+    made = subprocess.run([sys.executable, __file__, "--make", str(run_dir), str(veh_per_km), str(duration_ms)],
+                          check=True, capture_output=True, text=True)
+    rows = int(made.stdout.split()[-1])
     made = time.perf_counter() - t0
     size_mb = sum(p.stat().st_size for p in run_dir.glob("vehicle-*.csv")) / 1e6
     rss_before = peak_rss_mb()
@@ -199,6 +204,7 @@ def compare(out: Path) -> None:
     run_dir = out / "compare"
     run_dir.mkdir()
     write_synthetic_logs(run_dir, scenario)
+    analyse_run(scenario, run_dir)  # numba compile or cache load, not timed
     t0 = time.process_time()
     new = analyse_run(scenario, run_dir).metrics
     t_new = time.process_time() - t0
@@ -214,14 +220,14 @@ def compare(out: Path) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="200 vehicles only")
+    parser.add_argument("--make", nargs=3, metavar=("DIR", "VEH_PER_KM", "DURATION_MS"), help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.make:  # the child of bench(): write the logs, print their row count
+        print(write_synthetic_logs(Path(args.make[0]), highway(float(args.make[1]), int(args.make[2]))))
+        return
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
-        warm = out / "warm-up"
-        warm.mkdir()
-        write_synthetic_logs(warm, highway(2, 1000))
-        analyse_run(highway(2, 1000), warm)  # numba compile or cache load, not timed
-        compare(out)
+        compare(out)  # also compiles the kernels (or loads them from numba's cache) before the timed runs
         for density in (100,) if args.quick else (100, 300):
             bench(density, 10_000, out)
 
