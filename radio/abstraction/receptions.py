@@ -4,23 +4,24 @@ plus every vehicle's SidelinkReceiver (ARCHITECTURE.md, "Two levels of detail, o
 The links are the scene's (radio.channel.scene: half duplex, path loss + shadowing, which links a
 receiver hears at all, the same FadingChannel per ordered link as the emulator's), so both levels see
 the same large scale and, with fading on, the same fading realisation. What the IQ level does with
-waveforms is done here with powers per resource block (RB):
+waveforms is done here with powers per resource element:
 
 - Transmit power per resource element (RE): the emulator brings a subframe to tx_power_dbm over its
   occupied REs, PSSCH REs at unit energy and the PSCCH's at PSCCH_AMPLITUDE^2 (+3 dB), so a PSSCH RE
   carries P / (n_pssch_subcarriers + 24 A^2) and a PSCCH RE A^2 times that.
-- Received power per RE and RB: that times the link's mean received power share and |H(f_rb, t)|^2,
-  H the link's FadingChannel at the RB's centre frequency at the middle of each DMRS symbol (2, 5, 8,
-  11: FADING_SYMBOLS), so a channel that changes within the subframe is seen at four instants.
-- SINR per (instant, RB) of a transmission at a receiver: its own power over the noise per RE
-  (kTB + NF over the sample rate, spread over N_FFT subcarriers, as the emulator's noise) plus every
-  other transmitter's power on that RB in that subframe (collisions happen where allocations overlap).
-  In-band emission (leakage into RBs a transmitter does not occupy) is not modelled: a named
+- Received power per RE: that times the link's mean received power share and, on a fading link,
+  |H(f, t)|^2, H the link's FadingChannel at every subcarrier at the middle of each data symbol
+  (FADING_SYMBOLS); without fading one value per RB holds for the whole subframe.
+- SINR per (data symbol, subcarrier or RB) of a transmission at a receiver: its own power over the
+  noise per RE (kTB + NF over the sample rate, spread over N_FFT subcarriers, as the emulator's noise)
+  plus every other transmitter's power there in that subframe (collisions happen where allocations
+  overlap). In-band emission (leakage into RBs a transmitter does not occupy) is not modelled: a named
   simplification (the IQ level has it physically, through the SC-FDMA spectrum).
-- On a fading link, its own inter-carrier interference joins the interference: the share of its power
-  the Doppler spread moves off each subcarrier (radio.abstraction.doppler, from the link's f_d).
-- Decoding: per instant, the SC-FDMA post-MMSE SINR of the allocation's RBs (the DFT spreading gives
-  every data symbol one SINR), then MIESM over the instants (radio.abstraction.mutual_information);
+- On a fading link, what its Doppler makes noise joins the interference: inter-carrier interference and
+  our DMRS receiver's estimation error, a share of its mean received power (radio.abstraction.doppler,
+  from the link's f_d; the estimation term is calibrated on our IQ receiver).
+- Decoding: per data symbol, the SC-FDMA post-MMSE SINR of the allocation (the DFT spreading gives
+  every data symbol one SINR), then MIESM over the symbols (radio.abstraction.mutual_information);
   the PSCCH's at the PSSCH's power density through the PSCCH table, then, if the SCI got through, the
   PSSCH's through the table of its (MCS, format, PRB count) (radio.abstraction.tables); each a
   Bernoulli draw from one seeded generator, in a fixed order.
@@ -33,12 +34,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from radio.abstraction.doppler import ici_power_fraction
+from radio.abstraction.doppler import doppler_noise_fraction
 from radio.abstraction.mutual_information import pscch_effective_sinr_db, pssch_effective_sinr_db
 from radio.abstraction.tables import pscch_bler, pssch_bler
 from radio.channel.scene import ChannelScene
 from radio.modulation import BITS_PER_SYMBOL
-from radio.numerology import DMRS_SYMBOLS, SUBCARRIER_SPACING_HZ, SUBCARRIERS_PER_RB, Numerology
+from radio.numerology import DATA_SYMBOLS, SUBCARRIER_SPACING_HZ, SUBCARRIERS_PER_RB, Numerology
 from radio.sidelink import pscch
 from radio.sidelink.pool import PSCCH_PRBS, SubchannelConfig
 from radio.sidelink.receiver import DecodedTransmission, SubframeReception
@@ -46,7 +47,7 @@ from radio.sidelink.transmitter import PSCCH_AMPLITUDE, SidelinkTransmission, ps
 
 __all__ = ["SubframeAbstraction", "FADING_SYMBOLS", "ABSTRACTION_STREAM"]
 
-FADING_SYMBOLS = tuple(DMRS_SYMBOLS)
+FADING_SYMBOLS = tuple(DATA_SYMBOLS)
 ABSTRACTION_STREAM = 0x4142535452  # SeedSequence tag of the decoding draws
 
 
@@ -58,27 +59,34 @@ class SubframeAbstraction:
         self.scene = scene
         self.pool = pool
         self.numerology = numerology
-        self.n_rb = numerology.n_rb
         self.noise_re_mw = scene.noise_mw / numerology.n_fft
-        # RB centre frequencies (Hz) from the carrier centre; the half-subcarrier shift leaves |H|^2 alone.
-        centre = (np.arange(self.n_rb) * SUBCARRIERS_PER_RB + SUBCARRIERS_PER_RB / 2 - numerology.n_subcarriers / 2)
-        self._rb_hz = centre * SUBCARRIER_SPACING_HZ
-        # The middle of each FADING_SYMBOLS symbol's FFT window, in samples from the subframe start.
-        self._fading_offsets = np.array([numerology.symbol_start(s) + numerology.cp_length(s) + numerology.n_fft // 2
-                                         for s in FADING_SYMBOLS])
+        # Frequency bins: every subcarrier on fading links (EVA's delay spread varies |H|^2 within an RB;
+        # per RB is 0.35 / 1.5 / 2.1 dB optimistic for QPSK / 16QAM / 64QAM, radio.abstraction's
+        # validation), else whole RBs (a flat channel has one value per RB anyway).
+        self.fading = scene.spec.fading != "none"
+        self.bin_subcarriers = 1 if self.fading else SUBCARRIERS_PER_RB
+        n_bins = numerology.n_subcarriers // self.bin_subcarriers
+        centre = np.arange(n_bins) * self.bin_subcarriers + self.bin_subcarriers / 2 - numerology.n_subcarriers / 2
+        self._bin_hz = centre * SUBCARRIER_SPACING_HZ  # from the carrier centre; the half-subcarrier shift leaves |H|^2
+        self.n_bins = n_bins
+        # The middle of each data symbol's FFT window, in samples from the subframe start: a fading
+        # channel is seen per data symbol (one value per subframe is 1.5-4.7 dB optimistic at 60-140 km/h).
+        self._instants = np.array([numerology.symbol_start(s) + numerology.cp_length(s) + numerology.n_fft // 2
+                                   for s in FADING_SYMBOLS]) if self.fading else np.zeros(1, np.int64)
         self._rng = np.random.default_rng(np.random.SeedSequence((scene.spec.seed, ABSTRACTION_STREAM)))
         self._noise_floor = SubframeReception(
             [], np.full(pool.n_subchannels, self.noise_re_mw * pool.subchannel_size_rb * SUBCARRIERS_PER_RB))
-        self._subchannel_rbs = [np.arange(pool.subchannel_subcarriers(m).start // SUBCARRIERS_PER_RB,
-                                          pool.subchannel_subcarriers(m).stop // SUBCARRIERS_PER_RB)
-                                for m in range(pool.n_subchannels)]
+        self._subchannel_bins = [np.arange(pool.subchannel_subcarriers(m).start // self.bin_subcarriers,
+                                           pool.subchannel_subcarriers(m).stop // self.bin_subcarriers)
+                                 for m in range(pool.n_subchannels)]
         self.last_active_links = 0
         self._layouts: dict = {}
-        self._ici_share: dict = {}
+        self._doppler_noise: dict = {}
+        self._steering: dict = {}
         self._quiet: SubframeOutcome | None = None  # the outcome of a subframe nobody transmits in
 
     def _layout(self, tx: SidelinkTransmission):
-        """(power share per RE per RB over the carrier (n_rb,), PSCCH RBs, PSSCH RBs, L_subCH, PSSCH
+        """(power share per RE per frequency bin (n_bins,), PSCCH bins, PSSCH bins, L_subCH, PSSCH
         format) of a transmission; cached, since a vehicle sends the same allocation for seconds."""
         key = (tx.subchannel, tx.sci.riv, tx.sci.mcs, tx.sci.transmission_format)
         layout = self._layouts.get(key)
@@ -88,32 +96,36 @@ class SubframeAbstraction:
 
     def _make_layout(self, tx: SidelinkTransmission):
         n_subchannels, fmt = pssch_format(self.pool, tx.sci)
-        pscch_first = self.pool.pscch_first_prb(tx.subchannel)
-        pssch_first = self.pool.pssch_first_prb(tx.subchannel, n_subchannels)
-        pscch_rbs = np.arange(pscch_first, pscch_first + PSCCH_PRBS)
-        pssch_rbs = np.arange(pssch_first, pssch_first + fmt.n_prb)
+        per_rb = SUBCARRIERS_PER_RB // self.bin_subcarriers
+        pscch_first = self.pool.pscch_first_prb(tx.subchannel) * per_rb
+        pssch_first = self.pool.pssch_first_prb(tx.subchannel, n_subchannels) * per_rb
+        pscch_bins = np.arange(pscch_first, pscch_first + PSCCH_PRBS * per_rb)
+        pssch_bins = np.arange(pssch_first, pssch_first + fmt.n_prb * per_rb)
         unit = 1.0 / (fmt.n_subcarriers + pscch.PSCCH_SUBCARRIERS * PSCCH_AMPLITUDE ** 2)
-        share = np.zeros(self.n_rb)
-        share[pssch_rbs] = unit
-        share[pscch_rbs] = unit * PSCCH_AMPLITUDE ** 2
-        return share, pscch_rbs, pssch_rbs, n_subchannels, fmt
+        share = np.zeros(self.n_bins)
+        share[pssch_bins] = unit
+        share[pscch_bins] = unit * PSCCH_AMPLITUDE ** 2
+        return share, pscch_bins, pssch_bins, n_subchannels, fmt
 
-    def _rb_gains(self, i: int, j: int, subframe: int) -> np.ndarray:
-        """|H|^2 of link i -> j per (fading instant, RB)."""
+    def _gains(self, i: int, j: int, subframe: int) -> np.ndarray:
+        """|H|^2 of link i -> j per (data symbol, frequency bin), from its FadingChannel (the emulator's)."""
         fading = self.scene.fading(i, j)
-        start = subframe * self.numerology.samples_per_subframe
-        g = fading.tap_gains(start + self._fading_offsets)  # (taps, instants)
-        tau = fading.tap_delays_samples / fading.sample_rate_hz
-        steering = np.exp(-2j * np.pi * tau[:, None] * self._rb_hz[None, :])  # (taps, RB)
+        g = fading.tap_gains(subframe * self.numerology.samples_per_subframe + self._instants)  # (taps, symbols)
+        delays = tuple(fading.tap_delays_samples.tolist())
+        steering = self._steering.get(delays)
+        if steering is None:  # per tap delay profile: exp(-j 2 pi f tau), (taps, bins)
+            tau = fading.tap_delays_samples / fading.sample_rate_hz
+            steering = self._steering[delays] = np.exp(-2j * np.pi * tau[:, None] * self._bin_hz[None, :])
         return np.abs(g.T @ steering) ** 2
 
-    def _ici(self, i: int, j: int) -> float:
-        """The share of link i -> j's power its Doppler spread moves off each subcarrier (cached)."""
-        share = self._ici_share.get((i, j))
+    def _doppler(self, i: int, j: int) -> float:
+        """The share of link i -> j's power its Doppler turns into noise at our receiver (cached):
+        inter-carrier interference and the DMRS estimate's error (radio.abstraction.doppler)."""
+        share = self._doppler_noise.get((i, j))
         if share is None:
             f = self.scene.fading(i, j)
-            share = self._ici_share[(i, j)] = float(ici_power_fraction(f.doppler_hz, f.doppler_spectrum,
-                                                                        f.v2v_speed_ratio))
+            share = self._doppler_noise[(i, j)] = float(doppler_noise_fraction(
+                f.doppler_hz, f.doppler_spectrum, f.v2v_speed_ratio))
         return share
 
     def receptions(self, subframe: int, transmissions: dict, positions, velocities=None) -> "SubframeOutcome":
@@ -139,37 +151,38 @@ class SubframeAbstraction:
         layouts = [self._layout(t[1]) for t in on_air]
         share = np.stack([layout[0] for layout in layouts])  # (T, RB) power per RE over the transmit power
         # Received power per RE, (T, R, instants, RB); without fading one instant says it all.
-        power = (budget.power_mw * heard)[:, :, None, None] * share[:, None, None, :]
-        ici = np.zeros(heard.shape)
-        if scene.spec.fading != "none":
+        power = (budget.power_mw * heard)[:, :, None, None] * share[:, None, None, :]  # (T, R, symbols, bins)
+        doppler = np.zeros(heard.shape)
+        if self.fading:
             power = np.repeat(power, len(FADING_SYMBOLS), axis=2)
             for t, c in zip(*np.nonzero(heard)):
-                power[t, c] *= self._rb_gains(on_air[t][0], receivers[c], subframe)
-                ici[t, c] = self._ici(on_air[t][0], receivers[c])
+                power[t, c] *= self._gains(on_air[t][0], receivers[c], subframe)
+                doppler[t, c] = self._doppler(on_air[t][0], receivers[c])
         total = power.sum(axis=0) + self.noise_re_mw  # (R, instants, RB)
         found = []  # (receiver column, transmission, CRC passed, PSSCH-RSRP) per decoded SCI
         for t, (_, tx, _) in enumerate(on_air):
-            _, pscch_rbs, pssch_rbs, _, fmt = layouts[t]
+            _, pscch_bins, pssch_bins, _, fmt = layouts[t]
             rows = np.flatnonzero(heard[t])
             own = power[t][rows]  # (n, instants, RB)
-            # SINR per (instant, RB): the other transmitters and the noise, plus on a fading link its own
-            # inter-carrier interference (radio.abstraction.doppler, a share of its own power).
-            sinr = own / (total[rows] - own + own * ici[t][rows][:, None, None])
+            # SINR per (symbol, bin): the other transmitters and the noise, plus on a fading link what its
+            # Doppler makes noise, a share of its mean received power (radio.abstraction.doppler).
+            mean_own = own.mean(axis=(1, 2), keepdims=True) * doppler[t][rows][:, None, None]
+            sinr = own / (total[rows] - own + mean_own)
             # The PSCCH's SINR at the PSSCH's power density, as its table's axis (it undoes the boost).
             sci_ok = self._rng.random(rows.size) >= pscch_bler(
-                pscch_effective_sinr_db(sinr[:, :, pscch_rbs] / PSCCH_AMPLITUDE ** 2, per_symbol=True))
+                pscch_effective_sinr_db(sinr[:, :, pscch_bins] / PSCCH_AMPLITUDE ** 2, per_symbol=True))
             rows, sinr = rows[sci_ok], sinr[sci_ok]
             n = rows.size
             if not n:
                 continue
             bler = pssch_bler(tx.sci.mcs, fmt.n_prb, tx.sci.transmission_format, pssch_effective_sinr_db(
-                sinr[:, :, pssch_rbs], BITS_PER_SYMBOL[fmt.scheme], per_symbol=True))
+                sinr[:, :, pssch_bins], BITS_PER_SYMBOL[fmt.scheme], per_symbol=True))
             crc_ok = self._rng.random(n) >= bler
-            rsrp = power[t][rows][:, :, pssch_rbs].reshape(n, -1).mean(axis=1)
+            rsrp = power[t][rows][:, :, pssch_bins].reshape(n, -1).mean(axis=1)
             found.append((rows, np.full(n, t), crc_ok, rsrp))
-        mean_total = total.mean(axis=1)  # (R, RB)
-        outcome.s_rssi_mw = np.stack([mean_total[:, rbs].sum(axis=1) for rbs in self._subchannel_rbs],
-                                     axis=1) * SUBCARRIERS_PER_RB
+        mean_total = total.mean(axis=1)  # (R, bins)
+        outcome.s_rssi_mw = np.stack([mean_total[:, bins].sum(axis=1) for bins in self._subchannel_bins],
+                                     axis=1) * self.bin_subcarriers
         outcome.idle = ~heard.any(axis=0)  # nobody heard: the emulator answers IDLE
         outcome.s_rssi_mw[outcome.idle] = self._noise_floor.s_rssi
         if found:

@@ -62,7 +62,7 @@ def test_scenario_errors_name_the_key():
     with pytest.raises(ScenarioError, match="radio.phy"):
         load(SCENARIOS / "highway_density.toml", ['radio.phy="waveform"'])
     with pytest.raises(ScenarioError, match="highway.density_veh_per_km.*does not fit"):
-        dense(900, 100)  # 1800 vehicles... and 1.7 m per vehicle in a lane
+        dense(1000, 100, "highway.length_m=1000", "highway.lanes_per_direction=1", "highway.lane_speeds_kmh=[70.0]")
     with pytest.raises(ScenarioError, match="highway.lane_speeds_kmh"):
         load(SCENARIOS / "highway_density.toml", ["highway.lane_speeds_kmh=[70.0]"])
     with pytest.raises(ScenarioError, match="vehicles"):
