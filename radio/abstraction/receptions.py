@@ -33,6 +33,7 @@ waveforms is done here with powers per resource element:
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from radio.abstraction.doppler import doppler_noise_fraction
 from radio.abstraction.mutual_information import pscch_effective_sinr_db, pssch_effective_sinr_db
@@ -41,6 +42,7 @@ from radio.channel.scene import ChannelScene
 from radio.modulation import BITS_PER_SYMBOL
 from radio.numerology import DATA_SYMBOLS, SUBCARRIER_SPACING_HZ, SUBCARRIERS_PER_RB, Numerology
 from radio.sidelink import pscch
+from radio.sidelink.pscch import PSCCH_BOOST_DB
 from radio.sidelink.pool import PSCCH_PRBS, SubchannelConfig
 from radio.sidelink.receiver import DecodedTransmission, SubframeReception
 from radio.sidelink.transmitter import PSCCH_AMPLITUDE, SidelinkTransmission, pssch_format
@@ -158,6 +160,8 @@ class SubframeAbstraction:
             for t, c in zip(*np.nonzero(heard)):
                 power[t, c] *= self._gains(on_air[t][0], receivers[c], subframe)
                 doppler[t, c] = self._doppler(on_air[t][0], receivers[c])
+        if not self.fading:
+            return self._flat(outcome, on_air, layouts, budget.power_mw * heard, share, heard)
         total = power.sum(axis=0) + self.noise_re_mw  # (R, instants, RB)
         found = []  # (receiver column, transmission, CRC passed, PSSCH-RSRP) per decoded SCI
         for t, (_, tx, _) in enumerate(on_air):
@@ -168,19 +172,48 @@ class SubframeAbstraction:
             # Doppler makes noise, a share of its mean received power (radio.abstraction.doppler).
             mean_own = own.mean(axis=(1, 2), keepdims=True) * doppler[t][rows][:, None, None]
             sinr = own / (total[rows] - own + mean_own)
+            if not self.fading:  # one SINR per bin for the whole subframe: (n, bins)
+                sinr = sinr[:, 0, :]
             # The PSCCH's SINR at the PSSCH's power density, as its table's axis (it undoes the boost).
             sci_ok = self._rng.random(rows.size) >= pscch_bler(
-                pscch_effective_sinr_db(sinr[:, :, pscch_bins] / PSCCH_AMPLITUDE ** 2, per_symbol=True))
+                pscch_effective_sinr_db(sinr[..., pscch_bins] / PSCCH_AMPLITUDE ** 2, per_symbol=self.fading))
             rows, sinr = rows[sci_ok], sinr[sci_ok]
             n = rows.size
             if not n:
                 continue
             bler = pssch_bler(tx.sci.mcs, fmt.n_prb, tx.sci.transmission_format, pssch_effective_sinr_db(
-                sinr[:, :, pssch_bins], BITS_PER_SYMBOL[fmt.scheme], per_symbol=True))
+                sinr[..., pssch_bins], BITS_PER_SYMBOL[fmt.scheme], per_symbol=self.fading))
             crc_ok = self._rng.random(n) >= bler
             rsrp = power[t][rows][:, :, pssch_bins].reshape(n, -1).mean(axis=1)
             found.append((rows, np.full(n, t), crc_ok, rsrp))
-        mean_total = total.mean(axis=1)  # (R, bins)
+        return self._finish(outcome, on_air, layouts, heard, total.mean(axis=1), found)
+
+    def _flat(self, outcome, on_air, layouts, power_mw, share, heard):
+        """`receptions` without fading, in one compiled pass (_flat_sinrs): one SINR per RB for the
+        subframe, so the effective SINR is the SC-FDMA one (MIESM over one symbol is the identity)."""
+        pscch_lo = np.array([layout[1][0] for layout in layouts], np.int64)
+        pssch_lo = np.array([layout[2][0] for layout in layouts], np.int64)
+        pssch_n = np.array([layout[2].size for layout in layouts], np.int64)
+        pscch_lin, pssch_lin, rsrp, total = _flat_sinrs(power_mw, share, self.noise_re_mw, pscch_lo,
+                                                         layouts[0][1].size, pssch_lo, pssch_n)
+        t, rows = np.nonzero(heard)
+        # The PSCCH's effective SINR on its table's axis (pscch_effective_sinr_db: the boost is undone).
+        sci_ok = self._rng.random(t.size) >= pscch_bler(10.0 * np.log10(pscch_lin[t, rows]) - PSCCH_BOOST_DB)
+        t, rows = t[sci_ok], rows[sci_ok]
+        bler = np.empty(t.size)
+        for key in {layouts[i][4] for i in set(t.tolist())}:  # one table look-up per PSSCH format
+            tx = [i for i in range(len(on_air)) if layouts[i][4] == key]
+            mine = np.isin(t, tx)
+            sci = on_air[tx[0]][1].sci
+            bler[mine] = pssch_bler(sci.mcs, key.n_prb, sci.transmission_format,
+                                    10.0 * np.log10(pssch_lin[t[mine], rows[mine]]))
+        crc_ok = self._rng.random(t.size) >= bler
+        found = [(rows, t, crc_ok, rsrp[t, rows])] if t.size else []
+        return self._finish(outcome, on_air, layouts, heard, total, found)
+
+    def _finish(self, outcome, on_air, layouts, heard, mean_total, found):
+        """The outcome's measurements and decoded SCIs from the mean power per bin (R, bins) and the
+        [(receiver columns, transmissions, CRC passed, RSRP)] decoded."""
         outcome.s_rssi_mw = np.stack([mean_total[:, bins].sum(axis=1) for bins in self._subchannel_bins],
                                      axis=1) * self.bin_subcarriers
         outcome.idle = ~heard.any(axis=0)  # nobody heard: the emulator answers IDLE
@@ -197,6 +230,41 @@ class SubframeAbstraction:
             outcome.rx, outcome.tx, outcome.crc_ok, outcome.rsrp_mw = rx[first], t[first], ok[first], rsrp[first]
         outcome.layouts = layouts
         return outcome
+
+
+@njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
+def _flat_sinrs(power_mw, share, noise_re, pscch_lo, pscch_n, pssch_lo, pssch_n):
+    """Per (transmission, receiver) heard (power_mw > 0): the SC-FDMA post-MMSE SINR (linear,
+    sc_fdma_sinr) over the PSCCH's and the PSSCH's bins and the PSSCH-RSRP, from the received power
+    (T, R), each transmission's power share per RE per bin (T, bins) and the noise per RE; and the
+    total power per RE and bin at each receiver (R, bins)."""
+    n_tx, n_rx = power_mw.shape
+    n_bins = share.shape[1]
+    total = np.full((n_rx, n_bins), noise_re)
+    for t in range(n_tx):
+        for r in range(n_rx):
+            p = power_mw[t, r]
+            if p > 0.0:
+                for b in range(n_bins):
+                    total[r, b] += p * share[t, b]
+    pscch = np.zeros((n_tx, n_rx))
+    pssch = np.zeros((n_tx, n_rx))
+    rsrp = np.zeros((n_tx, n_rx))
+    for t in range(n_tx):
+        for r in range(n_rx):
+            p = power_mw[t, r]
+            if p <= 0.0:
+                continue
+            for out, lo, n in ((pscch, pscch_lo[t], pscch_n), (pssch, pssch_lo[t], pssch_n[t])):
+                acc = 0.0
+                for b in range(lo, lo + n):
+                    own = p * share[t, b]
+                    x = own / (total[r, b] - own)
+                    acc += x / (1.0 + x)
+                g = min(acc / n, 1.0 - 1e-15)
+                out[t, r] = g / (1.0 - g)
+            rsrp[t, r] = p * share[t, pssch_lo[t]]
+    return pscch, pssch, rsrp, total
 
 
 class SubframeOutcome:

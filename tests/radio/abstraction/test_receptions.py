@@ -1,0 +1,58 @@
+"""radio.abstraction.receptions: one subframe's receptions without samples."""
+import numpy as np
+import pytest
+
+from radio.abstraction import pscch_effective_sinr_db, pssch_effective_sinr_db
+from radio.abstraction.receptions import SubframeAbstraction, _flat_sinrs
+from radio.channel.scene import ChannelScene, ChannelSpec
+from radio.numerology import NUMEROLOGY_20MHZ
+from radio.sidelink.pool import SubchannelConfig
+from radio.sidelink.transmitter import PSCCH_AMPLITUDE, make_transmission
+
+POOL = SubchannelConfig(n_subchannels=5, subchannel_size_rb=20, n_rb=100)
+
+
+def test_flat_kernel_equals_the_effective_sinr_functions():
+    # The compiled flat path against the per-RE SINRs put through pssch/pscch_effective_sinr_db.
+    scene = ChannelScene(ChannelSpec(node_ids=tuple(range(6)), seed=1, shadowing=False))
+    phy = SubframeAbstraction(scene, POOL, NUMEROLOGY_20MHZ)
+    txs = [make_transmission(POOL, b"x", m, 1, 5) for m in (0, 1, 1)]  # two on subchannel 1 collide
+    layouts = [phy._layout(tx) for tx in txs]
+    share = np.stack([layout[0] for layout in layouts])
+    rng = np.random.default_rng(2)
+    power = 10 ** rng.uniform(-12, -7, (3, 5))
+    power[0, 2] = 0.0  # a link not heard
+    lo = lambda i: np.array([layouts[t][i][0] for t in range(3)])
+    pscch, pssch, rsrp, total = _flat_sinrs(power, share, phy.noise_re_mw, lo(1), 2, lo(2),
+                                            np.array([layouts[t][2].size for t in range(3)]))
+    own = power[:, :, None] * share[:, None, :]
+    full = own.sum(axis=0) + phy.noise_re_mw
+    assert np.allclose(total, full)
+    for t in range(3):
+        for r in range(5):
+            if power[t, r] == 0:
+                assert pssch[t, r] == 0
+                continue
+            sinr = own[t, r] / (full[r] - own[t, r])
+            want = pssch_effective_sinr_db(sinr[layouts[t][2]], 2)
+            assert 10 * np.log10(pssch[t, r]) == pytest.approx(want, abs=1e-9)
+            want = pscch_effective_sinr_db(sinr[layouts[t][1]] / PSCCH_AMPLITUDE ** 2)
+            assert 10 * np.log10(pscch[t, r]) - 3.0 == pytest.approx(want, abs=1e-9)
+            assert rsrp[t, r] == pytest.approx(own[t, r][layouts[t][2]].mean())
+    # The collision costs both colliding transmissions, not the one alone on subchannel 0.
+    assert pssch[1, 0] < power[1, 0] * share[1, layouts[1][2][0]] / phy.noise_re_mw
+
+
+def test_receptions_decode_near_and_lose_far_and_report_the_noise_floor():
+    positions = np.array([[0.0, 0, 1.5], [50.0, 0, 1.5], [3000.0, 0, 1.5], [100000.0, 0, 1.5]])
+    scene = ChannelScene(ChannelSpec(node_ids=(1, 2, 3, 4), seed=1, shadowing=False))
+    phy = SubframeAbstraction(scene, POOL, NUMEROLOGY_20MHZ)
+    tx = make_transmission(POOL, b"hello", 2, 1, 5)
+    outcome = phy.receptions(0, {1: (tx, 23.0)}, positions)
+    assert outcome.reception(0) is None  # the transmitter: half duplex
+    near = outcome.reception(1)
+    assert len(near.decoded) == 1 and near.decoded[0].transport_block is tx.transport_block
+    assert near.decoded[0].subchannel == 2 and near.s_rssi[2] > 100 * near.s_rssi[0]
+    assert outcome.reception(2).decoded == []  # 3 km: nothing
+    quiet = outcome.reception(3)  # 100 km: not even heard, the noise floor as an IDLE subframe
+    assert quiet.decoded == [] and np.allclose(quiet.s_rssi, phy._noise_floor.s_rssi)
