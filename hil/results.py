@@ -33,10 +33,11 @@ exact distributions):
   100 ms, NaN rows (nothing sensed) left out.
 Percentiles are the nearest rank (numpy's "inverted_cdf": the smallest value whose CDF reaches q).
 
-The logs are read by a numba CSV parser of our own flat format (no quoting). Two passes keep memory
-bounded by one log's receptions plus the transmissions: the first reads every log's transmissions,
-CRC failures, CBR and `end` rows; the second, one receiver at a time, its receptions, judged against
-the transmissions CHUNK_TRANSMISSIONS at a time.
+The logs are read by a numba CSV parser of our own flat format (no quoting). The first pass reads
+every log's transmissions, CRC failures, CBR and `end` rows, and its receptions while they fit
+RX_CACHE_BYTES; the second, one receiver at a time (its receptions read again if they were not
+kept), judges every transmission at it, CHUNK_TRANSMISSIONS at a time, and times its receptions.
+Memory is the transmissions, one log, and the receptions kept.
 """
 from __future__ import annotations
 

@@ -427,3 +427,15 @@ def test_write_results_writes_metrics_tables_and_figures(tmp_path):
                  "prr_by_distance.png", "cdf.png"):
         assert (tmp_path / name).stat().st_size > 0, name
     assert set(OUTCOMES) <= set(on_disk["prr_by_distance"][0])
+
+
+def test_receptions_read_again_when_they_do_not_fit_the_cache(tmp_path, monkeypatch):
+    import hil.results
+
+    scenario = random_line(6, 800, 5)
+    write_random_run(tmp_path, scenario, 5)
+    kept = analyse_run(scenario, tmp_path)
+    monkeypatch.setattr(hil.results, "RX_CACHE_BYTES", 0)
+    again = analyse_run(scenario, tmp_path)
+    assert again.metrics == kept.metrics and kept.metrics["packet_delay_ms"]["count"] > 100
+    assert all(np.array_equal(again.histograms[n], kept.histograms[n]) for n in kept.histograms)
