@@ -182,10 +182,17 @@ def _parse_rows(buf, start, n_fields, columns, first_field, event_field, names, 
                 float_out[o, row] = np.nan
         known = event_field < 0  # the event of the line
         while True:  # one field
-            s = i
-            while buf[i] != 44 and buf[i] != 10:
+            s, whole, plain = i, 0, True
+            c = buf[i]
+            while c != 44 and c != 10:  # find its end, reading it as a plain integer on the way
+                d = np.int64(c) - 48
+                if 0 <= d <= 9:
+                    whole = whole * 10 + d
+                else:
+                    plain = False
                 i += 1
-            e = i - 1 if buf[i] == 10 and i > s and buf[i - 1] == 13 else i
+                c = buf[i]
+            e = i - 1 if c == 10 and i > s and buf[i - 1] == 13 else i
             if f == event_field:
                 begin = 0
                 for c in range(n_names):
@@ -207,7 +214,10 @@ def _parse_rows(buf, start, n_fields, columns, first_field, event_field, names, 
                     value, ok = _parse_number(buf, s, e)
                     float_out[o, row] = value
                 else:
-                    whole, ok = _parse_int(buf, s, e)
+                    if plain and s < e <= s + 18:
+                        ok = True
+                    else:
+                        whole, ok = _parse_int(buf, s, e)
                     out[o, row] = whole
                     if o == 0:
                         first = whole
