@@ -200,7 +200,7 @@ def bench(veh_per_km: float, duration_ms: int, out: Path) -> None:
 def compare(out: Path) -> None:
     from test_results import reference_compute_metrics
 
-    scenario = highway(20, 3000)
+    scenario = highway(50, 3000)
     run_dir = out / "compare"
     run_dir.mkdir()
     write_synthetic_logs(run_dir, scenario)
@@ -213,7 +213,7 @@ def compare(out: Path) -> None:
     t_old = time.process_time() - t0
     # the reference takes no wrap-around: compare what does not depend on distance
     same = all(new[k] == old[k] for k in ("transmissions", "attempts", "prr", "losses", "occupancy"))
-    print(f"  40 vehicles x 3 s: {new['attempts']} judgements; loop implementation {t_old:.2f} s CPU, "
+    print(f"{len(scenario.vehicles):4d} vehicles x 3 s: {new['attempts']} judgements; loop implementation {t_old:.2f} s CPU, "
           f"vectorised {t_new:.3f} s CPU: {t_old / t_new:.0f}x faster; same counts: {same}")
 
 

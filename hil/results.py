@@ -490,7 +490,7 @@ class _VehicleLog:
         scenario vehicle; created _NO_CREATED where empty)."""
         rx = self.rx
         if rx is None:
-            t = _read_table(self.path, _RX_COLUMNS, (RX,))
+            t = _read_table(self.path, _RX_COLUMNS, (RX,), optional=("created_subframe",))
             rx = self._receptions(self.path, _ints(t["subframe"], "subframe", self.path), t["peer"], t["seq"],
                                   t["created_subframe"])
         peer, seq, k, created = rx

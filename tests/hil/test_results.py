@@ -103,19 +103,20 @@ def test_one_crc_row_for_two_sci_on_one_subchannel_goes_to_the_nearer_sender(tmp
 def test_distances_are_taken_round_a_wrapping_road(tmp_path):
     """On a 2 km road whose ends wrap, vehicles at x = 10 m and x = 1990 m are 20 m apart (3-D, same
     height and lane here): their PRR goes in the 20-40 m bin of 20 m and in the 0-50 m bin of 50 m, not
-    at 1980 m."""
-    highway = load({"run": {"duration_ms": 10}, "highway": {"density_veh_per_km": 1}})
+    at 1980 m; and the link is within the 300 m link range, so its data age counts (t = 100, 200)."""
+    highway = load({"run": {"duration_ms": 200}, "highway": {"density_veh_per_km": 1}})
     assert highway.wrap_x_m == 2000.0
     standing = [dataclasses.replace(highway.vehicles[0], position_m=(x, 2.0, 1.5), velocity_mps=(0.0, 0.0, 0.0))
                 for x in (10.0, 1990.0)]
     standing[1] = dataclasses.replace(standing[1], id=2)
     scenario = dataclasses.replace(highway, vehicles=tuple(standing))
-    write_log(tmp_path, 1, [tx(3, 0)], end=10)
-    write_log(tmp_path, 2, [rx(3, 1, 0, 3)], end=10)
+    write_log(tmp_path, 1, [tx(3, 0)], end=200)
+    write_log(tmp_path, 2, [rx(3, 1, 0, 3)], end=200)
     analysis = analyse_run(scenario, tmp_path)
     rows = [(r["bin_m"], r["from_m"], r["to_m"], r["attempts"], r["received"]) for r in analysis.prr_rows]
     assert rows == [(20.0, 20.0, 40.0, 1, 1), (50.0, 0.0, 50.0, 1, 1)]
     assert analysis.metrics["prr_by_distance"][0]["from_m"] == 0.0
+    assert {v: int(c) for v, c in enumerate(analysis.histograms["data_age"]) if c} == {97: 1, 197: 1}
 
 
 # ---- timeliness and CBR, by hand --------------------------------------------------------------------
