@@ -5,8 +5,10 @@ smaller run, the loop implementation it replaced (tests/hil/test_results.py's re
 in the same process.
 
 The logs are what the vehicles write (vehicle-<id>.csv rows, \\r\\n): every vehicle sends every 100 ms on
-a random subchannel, a receiver not on air decodes with a probability falling linearly to 0 at 1 km
-(less in a collision), half the losses leave a pssch_crc_fail row, a cbr row every 100 ms.
+a random one of 5 subchannels, a receiver not on air decodes with a probability of 0.98 up to 290 m,
+falling linearly to 0 at 1170 m (0.4 of that in a collision): about 1.8 M rx rows per simulated second
+at 600 vehicles (6,000 packets/s heard by about half of 599 receivers); a fifth of the losses within
+800 m leave a pssch_crc_fail row; a cbr row every 100 ms.
 
     python benchmarks/bench_results.py            # 200 and 600 vehicles, and the comparison
     python benchmarks/bench_results.py --quick    # 200 vehicles and the comparison
@@ -111,9 +113,11 @@ def _format(kind, k, peer, seq, sub, created, n, cbr, tx_t, rx_t, crc_t, cbr_t, 
     return out[:at]
 
 
-def highway(veh_per_km: float, duration_ms: int, n_subchannels: int = 3):
+def highway(veh_per_km: float, duration_ms: int):
+    """The dense highway: 2 km, 5 subchannels of 20 RB, 190 B (so the logs' subchannels are its pool)."""
     return load({"name": f"highway-{veh_per_km:g}", "run": {"duration_ms": duration_ms, "seed": 7},
-                 "radio": {"n_subchannels": n_subchannels}, "highway": {"density_veh_per_km": veh_per_km}})
+                 "radio": {"n_subchannels": 5, "subchannel_size_rb": 20}, "traffic": {"payload_bytes": 190},
+                 "highway": {"density_veh_per_km": veh_per_km}})
 
 
 def write_synthetic_logs(run_dir: Path, scenario, seed: int = 1, period_ms: int = 100) -> int:
@@ -140,10 +144,10 @@ def write_synthetic_logs(run_dir: Path, scenario, seed: int = 1, period_ms: int 
         for s, c, q, g in zip(senders, sub, seq, created):
             collided = np.count_nonzero(sub == c) > 1
             d = np.linalg.norm(separation(pos[s], pos, scenario.wrap_x_m), axis=1)
-            p = np.clip(1 - d / 1000, 0, 1) * (0.3 if collided else 0.95)
+            p = np.clip(1.3 - d / 900, 0, 0.98) * (0.4 if collided else 1.0)
             draw = rng.random(n)
             got = np.flatnonzero(listening & (draw < p))
-            failed = np.flatnonzero(listening & (draw >= p) & (draw < p + (1 - p) / 2) & (d < 1000))
+            failed = np.flatnonzero(listening & (draw >= p) & (draw < p + (1 - p) / 5) & (d < 800))
             row = np.array([RX_ROW, k, ids[s], q, c, g, 1, 0])
             blocks.append(np.column_stack([got, np.broadcast_to(row, (got.size, 8))]))
             row = np.array([CRC_ROW, k, 0, 0, c, 0, 0, 0])
