@@ -308,9 +308,9 @@ def _read_table(path: Path, names: tuple[str, ...], keep_events=None, optional=(
     rows, top, bad_line, bad_field = 0, _MISSING, 0, 0
     if count > 1 and header:
         first_field = int(np.flatnonzero(columns == 0)[0]) if (columns == 0).any() else -1
-        rows, top, bad_line, bad_field = _parse_rows(buf, header_end + 1, len(header), columns, first_field, event_field,
-                                                     _NAME_BYTES, _NAME_ENDS, needed, last_field, is_float, out,
-                                                     float_out, events)
+        rows, top, bad_line, bad_field = _parse_rows(buf, header_end + 1, len(header), columns, first_field,
+                                                     event_field, _NAME_BYTES, _NAME_ENDS, needed, last_field,
+                                                     is_float, out, float_out, events)
     if bad_line:
         text = bytes(buf).split(b"\n")[bad_line - 1].decode("utf-8", "replace").rstrip("\r")
         raise ValueError(f"{path}: line {bad_line}: column {header[bad_field]!r} is not a number: {text!r}")
@@ -482,8 +482,9 @@ class _VehicleLog:
         if created.size and (created.max() >= 1 << 31 or k.max() >= 1 << 31):
             raise ValueError(f"{path}: an rx row's subframe beyond 2^31")
         peer = _ints(peer, "an rx row's peer", path)
-        return (np.where((peer >= 0) & (peer < 1 << 31), peer, -1).astype(np.int32), _ints(seq, "an rx row's seq", path),
-                k.astype(np.int32), np.where(created == _MISSING, _NO_CREATED, created).astype(np.int32))
+        peer = np.where((peer >= 0) & (peer < 1 << 31), peer, -1).astype(np.int32)
+        created = np.where(created == _MISSING, _NO_CREATED, created).astype(np.int32)
+        return peer, _ints(seq, "an rx row's seq", path), k.astype(np.int32), created
 
     def receptions(self, index_of: np.ndarray):
         """(peer index, seq, subframe, created_subframe) of the `rx` rows (int64; peer index -1: not a
@@ -618,9 +619,10 @@ def _judge(r, until, a, b, sender, k, sub, collided, sender_at, receiver_at, sta
     """Judges transmissions a..b-1 (whole subframes, sorted by subframe k) at receiver r, those of
     subframes before `until` it did not send: received, half duplex (r on air in k), collision or
     propagation, SCI lost or data lost after it (module docstring); receiver_at: r's position at each
-    (b - a rows; empty: at constant velocity from start, velocity). The CRC failures (crc_k, crc_sub: distinct, sorted; crc_count rows each) go to the
-    nearest candidates. Adds the outcome counts to tally and to bins[w, distance // widths[w]];
-    returns the CRC rows attributed, or -1 if a distance falls beyond the bins."""
+    (b - a rows; empty: at constant velocity from start, velocity). The CRC failures (crc_k, crc_sub:
+    distinct, sorted; crc_count rows each) go to the nearest candidates. Adds the outcome counts to
+    tally and to bins[w, distance // widths[w]]; returns the CRC rows attributed, or -1 if a distance
+    falls beyond the bins."""
     m = b - a
     code = np.full(m, -1, np.int8)
     distance = np.zeros(m)
@@ -800,11 +802,12 @@ def analyse_run(scenario, run_dir: Path, subframes_done: int | None = None,
         received = np.zeros(k.size, bool)
         received[tx_index.find(np.where(rx_k < done, peer, -1), rx_seq)] = True
         attributed = 0
+        crc_at, crc_on = crc_keys // 65536, crc_keys % 65536  # (subframe, subchannel) of each distinct row
         for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
             if a == b:
                 continue
             got = _judge(i, until, a, b, sender, k, sub, collided, sender_at, positions.table_at(i, k[a:b]),
-                         positions.start, positions.velocity, positions.wrap_x_m, received, crc_keys // 65536, crc_keys % 65536, crc_counts,
+                         positions.start, positions.velocity, positions.wrap_x_m, received, crc_at, crc_on, crc_counts,
                          widths, bins, tally)
             if got < 0:
                 raise RuntimeError("a distance beyond the bound of _Positions.farthest: a bug")
@@ -821,13 +824,14 @@ def analyse_run(scenario, run_dir: Path, subframes_done: int | None = None,
                 peer, rx_seq, rx_k, created = peer[o], rx_seq[o], rx_k[o], created[o]
             n_samples = int(np.searchsorted(samples_t, until, side="right"))
             _timeliness(i, peer, rx_seq, rx_k, created, positions.table_at(peer, rx_k), positions.table_at(i, rx_k),
-                        positions.start, positions.velocity, positions.wrap_x_m, link_range_m, samples_t[:n_samples], at_samples[:n_samples],
-                        *(timeliness[name] for name in TIMELINESS))
+                        positions.start, positions.velocity, positions.wrap_x_m, link_range_m, samples_t[:n_samples],
+                        at_samples[:n_samples], *(timeliness[name] for name in TIMELINESS))
 
     attempts = int(tally.sum())
     counts = dict(zip(OUTCOMES, (int(c) for c in tally)))
     n_sub_pool = scenario.radio.n_subchannels
-    prr_rows = [_bin_row(w, b, row) for w, table in zip(DISTANCE_BINS_M, bins) for b, row in enumerate(table) if row.sum()]
+    prr_rows = [_bin_row(w, b, row) for w, table in zip(DISTANCE_BINS_M, bins)
+                for b, row in enumerate(table) if row.sum()]
     cbr = np.concatenate(cbr_rows) if cbr_rows else np.zeros((0, 3))
     cbr = cbr[np.lexsort((cbr[:, 1], cbr[:, 0]))] if cbr.size else cbr
     histograms = {name: np.trim_zeros(h, "b") for name, h in timeliness.items()}
@@ -882,7 +886,8 @@ def write_tables(analysis: RunAnalysis, run_dir: Path) -> list[Path]:
         counts = analysis.histograms.get(name, np.zeros(0, np.int64))
         values = np.flatnonzero(counts)
         path = run_dir / f"{name}.csv"
-        path.write_text(f"{name}_ms,count\n" + "".join(f"{v},{c}\n" for v, c in zip(values.tolist(), counts[values].tolist())))
+        lines = (f"{v},{c}\n" for v, c in zip(values.tolist(), counts[values].tolist()))
+        path.write_text(f"{name}_ms,count\n" + "".join(lines))
         written.append(path)
     path = run_dir / "cbr.csv"
     path.write_text("subframe,vehicle,cbr\n" + "".join(
