@@ -16,6 +16,7 @@ at 600 vehicles (6,000 packets/s heard by about half of 599 receivers); a fifth 
 from __future__ import annotations
 
 import argparse
+import math
 import resource
 import sys
 import tempfile
@@ -34,6 +35,7 @@ from hil.scenario import load  # noqa: E402
 from node.stack import LOG_FIELDS  # noqa: E402
 
 TX_ROW, RX_ROW, CRC_ROW, CBR_ROW, END_ROW = range(5)
+REPEATS = 3
 _TEXT = {TX_ROW: b",tx,", RX_ROW: b",rx,", CRC_ROW: b",pssch_crc_fail,,,", CBR_ROW: b",cbr,,,,,,,0.", END_ROW: b",end,,,,,,,"}
 
 
@@ -186,9 +188,11 @@ def bench(veh_per_km: float, duration_ms: int, out: Path) -> None:
     made = time.perf_counter() - t0
     size_mb = sum(p.stat().st_size for p in run_dir.glob("vehicle-*.csv")) / 1e6
     rss_before = peak_rss_mb()
-    t0, c0 = time.perf_counter(), time.process_time()
-    analysis = analyse_run(scenario, run_dir)
-    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
+    seconds = cpu = math.inf
+    for _ in range(REPEATS):  # the best of a few: the development VM is shared
+        t0, c0 = time.perf_counter(), time.process_time()
+        analysis = analyse_run(scenario, run_dir)
+        seconds, cpu = min(seconds, time.perf_counter() - t0), min(cpu, time.process_time() - c0)
     t0 = time.perf_counter()
     write_tables(analysis, run_dir)
     tables = time.perf_counter() - t0
@@ -196,7 +200,8 @@ def bench(veh_per_km: float, duration_ms: int, out: Path) -> None:
     print(f"{len(scenario.vehicles):4d} vehicles x {duration_ms / 1000:g} s: {rows / 1e6:5.2f} M log rows "
           f"({size_mb:.0f} MB, made in {made:.0f} s), {m['transmissions']} transmissions, "
           f"{m['attempts'] / 1e6:.2f} M judgements")
-    print(f"     metrics {seconds:6.2f} s wall, {cpu:.2f} s CPU (RTF {seconds / (duration_ms / 1000):.3f}), tables {tables:.2f} s, "
+    print(f"     metrics {seconds:6.2f} s wall, {cpu:.2f} s CPU, best of {REPEATS} (RTF {seconds / (duration_ms / 1000):.3f}), "
+          f"tables {tables:.2f} s, "
           f"peak RSS {peak_rss_mb():.0f} MB (before {rss_before:.0f} MB); PRR {m['prr']:.3f}, "
           f"losses {m['loss_breakdown']}")
 

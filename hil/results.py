@@ -266,7 +266,8 @@ def _newlines(buf):
 @dataclass
 class _Table:
     """Columns of a parsed log (int64 with _MISSING where a field was empty, or float64 with NaN), the
-    event code per row, and the largest first column over every full row, kept or not (None without)."""
+    event code per row, and the largest first column over every full row, kept or not (None without).
+    The columns are views of _scratch arrays: valid until the next _read_table, copy what you keep."""
 
     columns: dict
     events: np.ndarray
@@ -314,7 +315,7 @@ def _read_table(path: Path, names: tuple[str, ...], keep_events=None, optional=(
     if bad_line:
         text = bytes(buf).split(b"\n")[bad_line - 1].decode("utf-8", "replace").rstrip("\r")
         raise ValueError(f"{path}: line {bad_line}: column {header[bad_field]!r} is not a number: {text!r}")
-    return _Table({name: (float_out if is_float[o] else out)[o, :rows].copy() for o, name in enumerate(names)},
+    return _Table({name: (float_out if is_float[o] else out)[o, :rows] for o, name in enumerate(names)},
                   events[:rows], None if top == _MISSING else int(top))
 
 
@@ -484,7 +485,7 @@ class _VehicleLog:
         peer = _ints(peer, "an rx row's peer", path)
         peer = np.where((peer >= 0) & (peer < 1 << 31), peer, -1).astype(np.int32)
         created = np.where(created == _MISSING, _NO_CREATED, created).astype(np.int32)
-        return peer, _ints(seq, "an rx row's seq", path), k.astype(np.int32), created
+        return peer, _ints(seq, "an rx row's seq", path).copy(), k.astype(np.int32), created
 
     def receptions(self, index_of: np.ndarray):
         """(peer index, seq, subframe, created_subframe) of the `rx` rows (int64; peer index -1: not a
