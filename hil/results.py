@@ -422,13 +422,6 @@ class _Positions:
             extent[0] = min(extent[0], self.wrap_x_m / 2)
         return float(np.sqrt((extent * extent).sum())) * (1 + 1e-9) + 1e-6
 
-    def distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """|b - a| (m) of positions (..., 3) (broadcast), round the road when it wraps."""
-        from radio.channel.scene import separation
-
-        d = separation(a, b, self.wrap_x_m)
-        return np.sqrt((d * d).sum(-1))
-
 
 # ---- the logs of one vehicle ------------------------------------------------------------------------
 
