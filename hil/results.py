@@ -157,6 +157,18 @@ def _parse_int(buf, s, e):
 
 
 @numba.njit(cache=True)
+def _clear(out, float_out, is_float, needed, row):
+    """Marks the columns a row needs as empty (_MISSING, NaN) before its fields are read: the caller's
+    arrays are not filled, and a row's other columns are never read. Column 0 is always read."""
+    for o in range(1, out.shape[0]):
+        if needed[o]:
+            if is_float[o]:
+                float_out[o, row] = np.nan
+            else:
+                out[o, row] = _MISSING
+
+
+@numba.njit(cache=True)
 def _parse_rows(buf, start, n_fields, columns, first_field, event_field, names, name_ends, needed, last_field,
                 is_float, out, float_out, events):
     """Parses the rows of a flat CSV body buf[start:] (every line ends in \\n; \\r\\n too) into out
@@ -176,11 +188,9 @@ def _parse_rows(buf, start, n_fields, columns, first_field, event_field, names, 
     while pos < n:
         line += 1
         i, f, code, keep, first = pos, 0, 0, True, _MISSING
-        for o in range(out.shape[0]):  # this row's empty fields (the caller's arrays are not filled)
-            out[o, row] = _MISSING
-            if float_out.shape[1]:
-                float_out[o, row] = np.nan
         known = event_field < 0  # the event of the line
+        if known:
+            _clear(out, float_out, is_float, needed[0], row)
         while True:  # one field
             s, whole, plain = i, 0, True
             c = buf[i]
@@ -208,6 +218,8 @@ def _parse_rows(buf, start, n_fields, columns, first_field, event_field, names, 
                     begin = name_ends[c]
                 keep = last_field[code] >= 0
                 known = True
+                if keep:
+                    _clear(out, float_out, is_float, needed[code], row)
             elif f < n_fields and columns[f] >= 0 and (columns[f] == 0 or (keep and needed[code, columns[f]])):
                 o = columns[f]
                 if is_float[o]:
@@ -267,7 +279,8 @@ def _newlines(buf):
 class _Table:
     """Columns of a parsed log (int64 with _MISSING where a field was empty, or float64 with NaN), the
     event code per row, and the largest first column over every full row, kept or not (None without).
-    The columns are views of _scratch arrays: valid until the next _read_table, copy what you keep."""
+    The columns are views of _scratch arrays: valid until the next _read_table, copy what you keep; a
+    row holds only the columns its event needs (`needs`), the others are undefined."""
 
     columns: dict
     events: np.ndarray
