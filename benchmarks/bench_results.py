@@ -5,8 +5,10 @@ smaller run, the loop implementation it replaced (tests/hil/test_results.py's re
 in the same process.
 
 The logs are what the vehicles write (vehicle-<id>.csv rows, \\r\\n): every vehicle sends every 100 ms on
-a random subchannel, a receiver not on air decodes with a probability falling linearly to 0 at 1 km
-(less in a collision), half the losses leave a pssch_crc_fail row, a cbr row every 100 ms.
+a random one of 5 subchannels, a receiver not on air decodes with a probability of 0.98 up to 290 m,
+falling linearly to 0 at 1170 m (0.4 of that in a collision): about 1.8 M rx rows per simulated second
+at 600 vehicles (6,000 packets/s heard by about half of 599 receivers); a fifth of the losses within
+800 m leave a pssch_crc_fail row; a cbr row every 100 ms.
 
     python benchmarks/bench_results.py            # 200 and 600 vehicles, and the comparison
     python benchmarks/bench_results.py --quick    # 200 vehicles and the comparison
@@ -14,6 +16,7 @@ a random subchannel, a receiver not on air decodes with a probability falling li
 from __future__ import annotations
 
 import argparse
+import math
 import resource
 import sys
 import tempfile
@@ -32,6 +35,7 @@ from hil.scenario import load  # noqa: E402
 from node.stack import LOG_FIELDS  # noqa: E402
 
 TX_ROW, RX_ROW, CRC_ROW, CBR_ROW, END_ROW = range(5)
+REPEATS = 3
 _TEXT = {TX_ROW: b",tx,", RX_ROW: b",rx,", CRC_ROW: b",pssch_crc_fail,,,", CBR_ROW: b",cbr,,,,,,,0.", END_ROW: b",end,,,,,,,"}
 
 
@@ -111,9 +115,11 @@ def _format(kind, k, peer, seq, sub, created, n, cbr, tx_t, rx_t, crc_t, cbr_t, 
     return out[:at]
 
 
-def highway(veh_per_km: float, duration_ms: int, n_subchannels: int = 3):
+def highway(veh_per_km: float, duration_ms: int):
+    """The dense highway: 2 km, 5 subchannels of 20 RB, 190 B (so the logs' subchannels are its pool)."""
     return load({"name": f"highway-{veh_per_km:g}", "run": {"duration_ms": duration_ms, "seed": 7},
-                 "radio": {"n_subchannels": n_subchannels}, "highway": {"density_veh_per_km": veh_per_km}})
+                 "radio": {"n_subchannels": 5, "subchannel_size_rb": 20}, "traffic": {"payload_bytes": 190},
+                 "highway": {"density_veh_per_km": veh_per_km}})
 
 
 def write_synthetic_logs(run_dir: Path, scenario, seed: int = 1, period_ms: int = 100) -> int:
@@ -140,10 +146,10 @@ def write_synthetic_logs(run_dir: Path, scenario, seed: int = 1, period_ms: int 
         for s, c, q, g in zip(senders, sub, seq, created):
             collided = np.count_nonzero(sub == c) > 1
             d = np.linalg.norm(separation(pos[s], pos, scenario.wrap_x_m), axis=1)
-            p = np.clip(1 - d / 1000, 0, 1) * (0.3 if collided else 0.95)
+            p = np.clip(1.3 - d / 900, 0, 0.98) * (0.4 if collided else 1.0)
             draw = rng.random(n)
             got = np.flatnonzero(listening & (draw < p))
-            failed = np.flatnonzero(listening & (draw >= p) & (draw < p + (1 - p) / 2) & (d < 1000))
+            failed = np.flatnonzero(listening & (draw >= p) & (draw < p + (1 - p) / 5) & (d < 800))
             row = np.array([RX_ROW, k, ids[s], q, c, g, 1, 0])
             blocks.append(np.column_stack([got, np.broadcast_to(row, (got.size, 8))]))
             row = np.array([CRC_ROW, k, 0, 0, c, 0, 0, 0])
@@ -182,9 +188,11 @@ def bench(veh_per_km: float, duration_ms: int, out: Path) -> None:
     made = time.perf_counter() - t0
     size_mb = sum(p.stat().st_size for p in run_dir.glob("vehicle-*.csv")) / 1e6
     rss_before = peak_rss_mb()
-    t0, c0 = time.perf_counter(), time.process_time()
-    analysis = analyse_run(scenario, run_dir)
-    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
+    seconds = cpu = math.inf
+    for _ in range(REPEATS):  # the best of a few: the development VM is shared
+        t0, c0 = time.perf_counter(), time.process_time()
+        analysis = analyse_run(scenario, run_dir)
+        seconds, cpu = min(seconds, time.perf_counter() - t0), min(cpu, time.process_time() - c0)
     t0 = time.perf_counter()
     write_tables(analysis, run_dir)
     tables = time.perf_counter() - t0
@@ -192,7 +200,8 @@ def bench(veh_per_km: float, duration_ms: int, out: Path) -> None:
     print(f"{len(scenario.vehicles):4d} vehicles x {duration_ms / 1000:g} s: {rows / 1e6:5.2f} M log rows "
           f"({size_mb:.0f} MB, made in {made:.0f} s), {m['transmissions']} transmissions, "
           f"{m['attempts'] / 1e6:.2f} M judgements")
-    print(f"     metrics {seconds:6.2f} s wall, {cpu:.2f} s CPU (RTF {seconds / (duration_ms / 1000):.3f}), tables {tables:.2f} s, "
+    print(f"     metrics {seconds:6.2f} s wall, {cpu:.2f} s CPU, best of {REPEATS} (RTF {seconds / (duration_ms / 1000):.3f}), "
+          f"tables {tables:.2f} s, "
           f"peak RSS {peak_rss_mb():.0f} MB (before {rss_before:.0f} MB); PRR {m['prr']:.3f}, "
           f"losses {m['loss_breakdown']}")
 
@@ -200,7 +209,7 @@ def bench(veh_per_km: float, duration_ms: int, out: Path) -> None:
 def compare(out: Path) -> None:
     from test_results import reference_compute_metrics
 
-    scenario = highway(20, 3000)
+    scenario = highway(50, 3000)
     run_dir = out / "compare"
     run_dir.mkdir()
     write_synthetic_logs(run_dir, scenario)
@@ -213,7 +222,7 @@ def compare(out: Path) -> None:
     t_old = time.process_time() - t0
     # the reference takes no wrap-around: compare what does not depend on distance
     same = all(new[k] == old[k] for k in ("transmissions", "attempts", "prr", "losses", "occupancy"))
-    print(f"  40 vehicles x 3 s: {new['attempts']} judgements; loop implementation {t_old:.2f} s CPU, "
+    print(f"{len(scenario.vehicles):4d} vehicles x 3 s: {new['attempts']} judgements; loop implementation {t_old:.2f} s CPU, "
           f"vectorised {t_new:.3f} s CPU: {t_old / t_new:.0f}x faster; same counts: {same}")
 
 

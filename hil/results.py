@@ -33,10 +33,11 @@ exact distributions):
   100 ms, NaN rows (nothing sensed) left out.
 Percentiles are the nearest rank (numpy's "inverted_cdf": the smallest value whose CDF reaches q).
 
-The logs are read by a numba CSV parser of our own flat format (no quoting). Two passes keep memory
-bounded by one log's receptions plus the transmissions: the first reads every log's transmissions,
-CRC failures, CBR and `end` rows; the second, one receiver at a time, its receptions, judged against
-the transmissions CHUNK_TRANSMISSIONS at a time.
+The logs are read by a numba CSV parser of our own flat format (no quoting). The first pass reads
+every log's transmissions, CRC failures, CBR and `end` rows, and its receptions while they fit
+RX_CACHE_BYTES; the second, one receiver at a time (its receptions read again if they were not
+kept), judges every transmission at it, CHUNK_TRANSMISSIONS at a time, and times its receptions.
+Memory is the transmissions, one log, and the receptions kept.
 """
 from __future__ import annotations
 
@@ -156,6 +157,18 @@ def _parse_int(buf, s, e):
 
 
 @numba.njit(cache=True)
+def _clear(out, float_out, is_float, needed, row):
+    """Marks the columns a row needs as empty (_MISSING, NaN) before its fields are read: the caller's
+    arrays are not filled, and a row's other columns are never read. Column 0 is always read."""
+    for o in range(1, out.shape[0]):
+        if needed[o]:
+            if is_float[o]:
+                float_out[o, row] = np.nan
+            else:
+                out[o, row] = _MISSING
+
+
+@numba.njit(cache=True)
 def _parse_rows(buf, start, n_fields, columns, first_field, event_field, names, name_ends, needed, last_field,
                 is_float, out, float_out, events):
     """Parses the rows of a flat CSV body buf[start:] (every line ends in \\n; \\r\\n too) into out
@@ -175,16 +188,21 @@ def _parse_rows(buf, start, n_fields, columns, first_field, event_field, names, 
     while pos < n:
         line += 1
         i, f, code, keep, first = pos, 0, 0, True, _MISSING
-        for o in range(out.shape[0]):  # this row's empty fields (the caller's arrays are not filled)
-            out[o, row] = _MISSING
-            if float_out.shape[1]:
-                float_out[o, row] = np.nan
         known = event_field < 0  # the event of the line
+        if known:
+            _clear(out, float_out, is_float, needed[0], row)
         while True:  # one field
-            s = i
-            while buf[i] != 44 and buf[i] != 10:
+            s, whole, plain = i, 0, True
+            c = buf[i]
+            while c != 44 and c != 10:  # find its end, reading it as a plain integer on the way
+                d = np.int64(c) - 48
+                if 0 <= d <= 9:
+                    whole = whole * 10 + d
+                else:
+                    plain = False
                 i += 1
-            e = i - 1 if buf[i] == 10 and i > s and buf[i - 1] == 13 else i
+                c = buf[i]
+            e = i - 1 if c == 10 and i > s and buf[i - 1] == 13 else i
             if f == event_field:
                 begin = 0
                 for c in range(n_names):
@@ -200,13 +218,18 @@ def _parse_rows(buf, start, n_fields, columns, first_field, event_field, names, 
                     begin = name_ends[c]
                 keep = last_field[code] >= 0
                 known = True
+                if keep:
+                    _clear(out, float_out, is_float, needed[code], row)
             elif f < n_fields and columns[f] >= 0 and (columns[f] == 0 or (keep and needed[code, columns[f]])):
                 o = columns[f]
                 if is_float[o]:
                     value, ok = _parse_number(buf, s, e)
                     float_out[o, row] = value
                 else:
-                    whole, ok = _parse_int(buf, s, e)
+                    if plain and s < e <= s + 18:
+                        ok = True
+                    else:
+                        whole, ok = _parse_int(buf, s, e)
                     out[o, row] = whole
                     if o == 0:
                         first = whole
@@ -255,7 +278,9 @@ def _newlines(buf):
 @dataclass
 class _Table:
     """Columns of a parsed log (int64 with _MISSING where a field was empty, or float64 with NaN), the
-    event code per row, and the largest first column over every full row, kept or not (None without)."""
+    event code per row, and the largest first column over every full row, kept or not (None without).
+    The columns are views of _scratch arrays: valid until the next _read_table, copy what you keep; a
+    row holds only the columns its event needs (`needs`), the others are undefined."""
 
     columns: dict
     events: np.ndarray
@@ -297,13 +322,13 @@ def _read_table(path: Path, names: tuple[str, ...], keep_events=None, optional=(
     rows, top, bad_line, bad_field = 0, _MISSING, 0, 0
     if count > 1 and header:
         first_field = int(np.flatnonzero(columns == 0)[0]) if (columns == 0).any() else -1
-        rows, top, bad_line, bad_field = _parse_rows(buf, header_end + 1, len(header), columns, first_field, event_field,
-                                                     _NAME_BYTES, _NAME_ENDS, needed, last_field, is_float, out,
-                                                     float_out, events)
+        rows, top, bad_line, bad_field = _parse_rows(buf, header_end + 1, len(header), columns, first_field,
+                                                     event_field, _NAME_BYTES, _NAME_ENDS, needed, last_field,
+                                                     is_float, out, float_out, events)
     if bad_line:
         text = bytes(buf).split(b"\n")[bad_line - 1].decode("utf-8", "replace").rstrip("\r")
         raise ValueError(f"{path}: line {bad_line}: column {header[bad_field]!r} is not a number: {text!r}")
-    return _Table({name: (float_out if is_float[o] else out)[o, :rows].copy() for o, name in enumerate(names)},
+    return _Table({name: (float_out if is_float[o] else out)[o, :rows] for o, name in enumerate(names)},
                   events[:rows], None if top == _MISSING else int(top))
 
 
@@ -410,13 +435,6 @@ class _Positions:
             extent[0] = min(extent[0], self.wrap_x_m / 2)
         return float(np.sqrt((extent * extent).sum())) * (1 + 1e-9) + 1e-6
 
-    def distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """|b - a| (m) of positions (..., 3) (broadcast), round the road when it wraps."""
-        from radio.channel.scene import separation
-
-        d = separation(a, b, self.wrap_x_m)
-        return np.sqrt((d * d).sum(-1))
-
 
 # ---- the logs of one vehicle ------------------------------------------------------------------------
 
@@ -471,15 +489,16 @@ class _VehicleLog:
         if created.size and (created.max() >= 1 << 31 or k.max() >= 1 << 31):
             raise ValueError(f"{path}: an rx row's subframe beyond 2^31")
         peer = _ints(peer, "an rx row's peer", path)
-        return (np.where((peer >= 0) & (peer < 1 << 31), peer, -1).astype(np.int32), _ints(seq, "an rx row's seq", path),
-                k.astype(np.int32), np.where(created == _MISSING, _NO_CREATED, created).astype(np.int32))
+        peer = np.where((peer >= 0) & (peer < 1 << 31), peer, -1).astype(np.int32)
+        created = np.where(created == _MISSING, _NO_CREATED, created).astype(np.int32)
+        return peer, _ints(seq, "an rx row's seq", path).copy(), k.astype(np.int32), created
 
     def receptions(self, index_of: np.ndarray):
         """(peer index, seq, subframe, created_subframe) of the `rx` rows (int64; peer index -1: not a
         scenario vehicle; created _NO_CREATED where empty)."""
         rx = self.rx
         if rx is None:
-            t = _read_table(self.path, _RX_COLUMNS, (RX,))
+            t = _read_table(self.path, _RX_COLUMNS, (RX,), optional=("created_subframe",))
             rx = self._receptions(self.path, _ints(t["subframe"], "subframe", self.path), t["peer"], t["seq"],
                                   t["created_subframe"])
         peer, seq, k, created = rx
@@ -607,9 +626,10 @@ def _judge(r, until, a, b, sender, k, sub, collided, sender_at, receiver_at, sta
     """Judges transmissions a..b-1 (whole subframes, sorted by subframe k) at receiver r, those of
     subframes before `until` it did not send: received, half duplex (r on air in k), collision or
     propagation, SCI lost or data lost after it (module docstring); receiver_at: r's position at each
-    (b - a rows; empty: at constant velocity from start, velocity). The CRC failures (crc_k, crc_sub: distinct, sorted; crc_count rows each) go to the
-    nearest candidates. Adds the outcome counts to tally and to bins[w, distance // widths[w]];
-    returns the CRC rows attributed, or -1 if a distance falls beyond the bins."""
+    (b - a rows; empty: at constant velocity from start, velocity). The CRC failures (crc_k, crc_sub:
+    distinct, sorted; crc_count rows each) go to the nearest candidates. Adds the outcome counts to
+    tally and to bins[w, distance // widths[w]]; returns the CRC rows attributed, or -1 if a distance
+    falls beyond the bins."""
     m = b - a
     code = np.full(m, -1, np.int8)
     distance = np.zeros(m)
@@ -789,11 +809,12 @@ def analyse_run(scenario, run_dir: Path, subframes_done: int | None = None,
         received = np.zeros(k.size, bool)
         received[tx_index.find(np.where(rx_k < done, peer, -1), rx_seq)] = True
         attributed = 0
+        crc_at, crc_on = crc_keys // 65536, crc_keys % 65536  # (subframe, subchannel) of each distinct row
         for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
             if a == b:
                 continue
             got = _judge(i, until, a, b, sender, k, sub, collided, sender_at, positions.table_at(i, k[a:b]),
-                         positions.start, positions.velocity, positions.wrap_x_m, received, crc_keys // 65536, crc_keys % 65536, crc_counts,
+                         positions.start, positions.velocity, positions.wrap_x_m, received, crc_at, crc_on, crc_counts,
                          widths, bins, tally)
             if got < 0:
                 raise RuntimeError("a distance beyond the bound of _Positions.farthest: a bug")
@@ -810,13 +831,14 @@ def analyse_run(scenario, run_dir: Path, subframes_done: int | None = None,
                 peer, rx_seq, rx_k, created = peer[o], rx_seq[o], rx_k[o], created[o]
             n_samples = int(np.searchsorted(samples_t, until, side="right"))
             _timeliness(i, peer, rx_seq, rx_k, created, positions.table_at(peer, rx_k), positions.table_at(i, rx_k),
-                        positions.start, positions.velocity, positions.wrap_x_m, link_range_m, samples_t[:n_samples], at_samples[:n_samples],
-                        *(timeliness[name] for name in TIMELINESS))
+                        positions.start, positions.velocity, positions.wrap_x_m, link_range_m, samples_t[:n_samples],
+                        at_samples[:n_samples], *(timeliness[name] for name in TIMELINESS))
 
     attempts = int(tally.sum())
     counts = dict(zip(OUTCOMES, (int(c) for c in tally)))
     n_sub_pool = scenario.radio.n_subchannels
-    prr_rows = [_bin_row(w, b, row) for w, table in zip(DISTANCE_BINS_M, bins) for b, row in enumerate(table) if row.sum()]
+    prr_rows = [_bin_row(w, b, row) for w, table in zip(DISTANCE_BINS_M, bins)
+                for b, row in enumerate(table) if row.sum()]
     cbr = np.concatenate(cbr_rows) if cbr_rows else np.zeros((0, 3))
     cbr = cbr[np.lexsort((cbr[:, 1], cbr[:, 0]))] if cbr.size else cbr
     histograms = {name: np.trim_zeros(h, "b") for name, h in timeliness.items()}
@@ -871,7 +893,8 @@ def write_tables(analysis: RunAnalysis, run_dir: Path) -> list[Path]:
         counts = analysis.histograms.get(name, np.zeros(0, np.int64))
         values = np.flatnonzero(counts)
         path = run_dir / f"{name}.csv"
-        path.write_text(f"{name}_ms,count\n" + "".join(f"{v},{c}\n" for v, c in zip(values.tolist(), counts[values].tolist())))
+        lines = (f"{v},{c}\n" for v, c in zip(values.tolist(), counts[values].tolist()))
+        path.write_text(f"{name}_ms,count\n" + "".join(lines))
         written.append(path)
     path = run_dir / "cbr.csv"
     path.write_text("subframe,vehicle,cbr\n" + "".join(

@@ -103,19 +103,20 @@ def test_one_crc_row_for_two_sci_on_one_subchannel_goes_to_the_nearer_sender(tmp
 def test_distances_are_taken_round_a_wrapping_road(tmp_path):
     """On a 2 km road whose ends wrap, vehicles at x = 10 m and x = 1990 m are 20 m apart (3-D, same
     height and lane here): their PRR goes in the 20-40 m bin of 20 m and in the 0-50 m bin of 50 m, not
-    at 1980 m."""
-    highway = load({"run": {"duration_ms": 10}, "highway": {"density_veh_per_km": 1}})
+    at 1980 m; and the link is within the 300 m link range, so its data age counts (t = 100, 200)."""
+    highway = load({"run": {"duration_ms": 200}, "highway": {"density_veh_per_km": 1}})
     assert highway.wrap_x_m == 2000.0
     standing = [dataclasses.replace(highway.vehicles[0], position_m=(x, 2.0, 1.5), velocity_mps=(0.0, 0.0, 0.0))
                 for x in (10.0, 1990.0)]
     standing[1] = dataclasses.replace(standing[1], id=2)
     scenario = dataclasses.replace(highway, vehicles=tuple(standing))
-    write_log(tmp_path, 1, [tx(3, 0)], end=10)
-    write_log(tmp_path, 2, [rx(3, 1, 0, 3)], end=10)
+    write_log(tmp_path, 1, [tx(3, 0)], end=200)
+    write_log(tmp_path, 2, [rx(3, 1, 0, 3)], end=200)
     analysis = analyse_run(scenario, tmp_path)
     rows = [(r["bin_m"], r["from_m"], r["to_m"], r["attempts"], r["received"]) for r in analysis.prr_rows]
     assert rows == [(20.0, 20.0, 40.0, 1, 1), (50.0, 0.0, 50.0, 1, 1)]
     assert analysis.metrics["prr_by_distance"][0]["from_m"] == 0.0
+    assert {v: int(c) for v, c in enumerate(analysis.histograms["data_age"]) if c} == {97: 1, 197: 1}
 
 
 # ---- timeliness and CBR, by hand --------------------------------------------------------------------
@@ -427,3 +428,30 @@ def test_write_results_writes_metrics_tables_and_figures(tmp_path):
                  "prr_by_distance.png", "cdf.png"):
         assert (tmp_path / name).stat().st_size > 0, name
     assert set(OUTCOMES) <= set(on_disk["prr_by_distance"][0])
+
+
+def test_receptions_read_again_when_they_do_not_fit_the_cache(tmp_path, monkeypatch):
+    import hil.results
+
+    scenario = random_line(6, 800, 5)
+    write_random_run(tmp_path, scenario, 5)
+    kept = analyse_run(scenario, tmp_path)
+    monkeypatch.setattr(hil.results, "RX_CACHE_BYTES", 0)
+    again = analyse_run(scenario, tmp_path)
+    assert again.metrics == kept.metrics and kept.metrics["packet_delay_ms"]["count"] > 100
+    assert all(np.array_equal(again.histograms[n], kept.histograms[n]) for n in kept.histograms)
+
+
+def test_the_kernels_distance_is_radio_channel_scene_separation():
+    """The judgement kernel takes distances round the road itself (numba); they must be separation()'s,
+    to the bit, on and off a wrapping road, ends beyond the road's length included."""
+    from hil.results import _distance
+    from radio.channel.scene import separation
+
+    rng = np.random.default_rng(3)
+    for wrap in (0.0, 2000.0):
+        for _ in range(2000):
+            a, b = rng.uniform(-3000, 5000, 3), rng.uniform(-3000, 5000, 3)
+            d = separation(a, b, wrap)
+            assert _distance(*a, *b, wrap) == math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    assert _distance(10.0, 0.0, 0.0, 1990.0, 0.0, 0.0, 2000.0) == 20.0
