@@ -82,6 +82,7 @@ class SystemLevel:
             raise ValueError(f"radio.phy is {scenario.radio.phy!r}: the system level runs phy = \"abstract\"")
         self.scenario = scenario
         self.run_dir = Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
         self.ids = [v.id for v in scenario.vehicles]
         pool = scenario.radio.pool()
         self.buffers = SensingBuffers.empty(len(self.ids), scenario.mac.sensing_window_ms, pool.n_subchannels)
@@ -288,10 +289,9 @@ class SystemLevel:
 
 def run_system(scenario: Scenario, run_dir: Path, progress=None, batched: bool = True) -> RunOutcome:
     """`hil run` of a phy = "abstract" scenario: the run directory, metrics and plots."""
-    run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "scenario.json").write_text(json.dumps(scenario.to_dict(), indent=2))
     system = SystemLevel(scenario, run_dir, batched)
+    run_dir = system.run_dir
+    (run_dir / "scenario.json").write_text(json.dumps(scenario.to_dict(), indent=2))
     with RunSignals() as signals:  # a signal after the loop no longer interrupts the writing of the results
         code, message = system.run(progress, signals)
         path = run_dir / "system.json"

@@ -1,9 +1,8 @@
 """Issue 11: the same scenario at both levels of detail. scenarios/levels_highway.toml (12 vehicles on a
 two-way highway, EVA fading, 0.1 ppm oscillators, 190 B every 10 ms through sensing-based SPS) runs as
 the IQ testbed (13 processes, waveforms through the emulator) and as the system level (one process, the
-PHY abstraction); both see the same scene (path loss, shadowing and fading realisations). The
-abstraction must give the IQ level's PRR per 50 m bin within 0.05 and its losses by cause within 20 %
-(or 10 counts)."""
+PHY abstraction); both see the same scene (path loss, shadowing and fading realisations). The issue's
+tolerances: losses by cause within 20 % (or 10 counts), PRR per 50 m bin within 0.05."""
 from __future__ import annotations
 
 import json
@@ -16,6 +15,8 @@ import pytest
 SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "levels_highway.toml"
 MIN_BIN_ATTEMPTS = 200  # a bin with fewer judgements says little either way
 
+pytestmark = pytest.mark.processes
+
 
 def run(level: str, out: Path) -> dict:
     result = subprocess.run([sys.executable, "-m", "hil.cli", "run", str(SCENARIO), "--out", str(out),
@@ -24,20 +25,25 @@ def run(level: str, out: Path) -> dict:
     return json.loads((out / "metrics.json").read_text())
 
 
-@pytest.mark.processes
-def test_system_level_reproduces_the_iq_level(tmp_path):
-    iq = run("iq", tmp_path / "iq")
-    abstract = run("abstract", tmp_path / "abstract")
-    assert iq["attempts"] == abstract["attempts"] > 10_000
-    bins = {b["from_m"]: b for b in abstract["prr_by_distance"]}
-    compared = 0
-    for b in iq["prr_by_distance"]:
-        if b["attempts"] < MIN_BIN_ATTEMPTS:
-            continue
-        other = bins[b["from_m"]]
-        assert abs(other["prr"] - b["prr"]) <= 0.05, (b, other)
-        compared += 1
-    assert compared >= 8
+@pytest.fixture(scope="module")
+def levels(tmp_path_factory):
+    out = tmp_path_factory.mktemp("levels")
+    return run("iq", out / "iq"), run("abstract", out / "abstract")
+
+
+def test_losses_by_cause_agree(levels):
+    iq, abstract = levels
+    assert iq["attempts"] == abstract["attempts"] > 10_000  # the same traffic: the same judgements
     for cause, n in iq["losses"].items():
         m = abstract["losses"][cause]
         assert abs(m - n) <= max(0.2 * n, 10), (cause, n, m)
+
+
+def test_prr_by_distance_agrees(levels):
+    iq, abstract = levels
+    bins = {b["from_m"]: b for b in abstract["prr_by_distance"]}
+    compared = [(b["from_m"], b["prr"], bins[b["from_m"]]["prr"]) for b in iq["prr_by_distance"]
+                if b["attempts"] >= MIN_BIN_ATTEMPTS]
+    assert len(compared) >= 8
+    worst = max(compared, key=lambda c: abs(c[2] - c[1]))
+    assert abs(worst[2] - worst[1]) <= 0.05, compared
