@@ -109,8 +109,9 @@ class SubframeAbstraction:
         share[pscch_bins] = unit * PSCCH_AMPLITUDE ** 2
         return share, pscch_bins, pssch_bins, n_subchannels, fmt
 
-    def _gains(self, i: int, j: int, subframe: int) -> np.ndarray:
-        """|H|^2 of link i -> j per (data symbol, frequency bin), from its FadingChannel (the emulator's)."""
+    def _gains(self, i: int, j: int, subframe: int, bins: np.ndarray) -> np.ndarray:
+        """|H|^2 of link i -> j per (data symbol, frequency bin of `bins`), from its FadingChannel (the
+        emulator's)."""
         fading = self.scene.fading(i, j)
         g = fading.tap_gains(subframe * self.numerology.samples_per_subframe + self._instants)  # (taps, symbols)
         delays = tuple(fading.tap_delays_samples.tolist())
@@ -118,7 +119,7 @@ class SubframeAbstraction:
         if steering is None:  # per tap delay profile: exp(-j 2 pi f tau), (taps, bins)
             tau = fading.tap_delays_samples / fading.sample_rate_hz
             steering = self._steering[delays] = np.exp(-2j * np.pi * tau[:, None] * self._bin_hz[None, :])
-        return np.abs(g.T @ steering) ** 2
+        return np.abs(g.T @ steering[:, bins]) ** 2
 
     def _doppler(self, i: int, j: int) -> float:
         """The share of link i -> j's power its Doppler turns into noise at our receiver (cached):
@@ -151,42 +152,44 @@ class SubframeAbstraction:
         heard = scene.heard(budget.power_mw)  # (T, R)
         self.last_active_links = int(heard.sum())
         layouts = [self._layout(t[1]) for t in on_air]
-        share = np.stack([layout[0] for layout in layouts])  # (T, RB) power per RE over the transmit power
-        # Received power per RE, (T, R, instants, RB); without fading one instant says it all.
-        power = (budget.power_mw * heard)[:, :, None, None] * share[:, None, None, :]  # (T, R, symbols, bins)
-        doppler = np.zeros(heard.shape)
-        if self.fading:
-            power = np.repeat(power, len(FADING_SYMBOLS), axis=2)
-            for t, c in zip(*np.nonzero(heard)):
-                power[t, c] *= self._gains(on_air[t][0], receivers[c], subframe)
-                doppler[t, c] = self._doppler(on_air[t][0], receivers[c])
+        share = np.stack([layout[0] for layout in layouts])  # (T, bins) power per RE over the transmit power
         if not self.fading:
             return self._flat(outcome, on_air, layouts, budget.power_mw * heard, share, heard)
-        total = power.sum(axis=0) + self.noise_re_mw  # (R, instants, RB)
+        # Fading: per (data symbol, subcarrier), on the subcarriers someone transmits on (elsewhere there
+        # is only noise), received power per RE (T, R, symbols, used).
+        used = np.flatnonzero(share.any(axis=0))
+        power = np.repeat(((budget.power_mw * heard)[:, :, None] * share[:, None, used])[:, :, None, :],
+                          len(FADING_SYMBOLS), axis=2)
+        doppler = np.zeros(heard.shape)
+        for t, c in zip(*np.nonzero(heard)):
+            power[t, c] *= self._gains(on_air[t][0], receivers[c], subframe, used)
+            doppler[t, c] = self._doppler(on_air[t][0], receivers[c])
+        total = power.sum(axis=0) + self.noise_re_mw  # (R, symbols, used)
         found = []  # (receiver column, transmission, CRC passed, PSSCH-RSRP) per decoded SCI
         for t, (_, tx, _) in enumerate(on_air):
             _, pscch_bins, pssch_bins, _, fmt = layouts[t]
+            pscch_bins, pssch_bins = np.searchsorted(used, pscch_bins), np.searchsorted(used, pssch_bins)
             rows = np.flatnonzero(heard[t])
-            own = power[t][rows]  # (n, instants, RB)
-            # SINR per (symbol, bin): the other transmitters and the noise, plus on a fading link what its
+            own = power[t][rows]  # (n, symbols, used)
+            # SINR per (symbol, subcarrier): the other transmitters and the noise, plus what the link's
             # Doppler makes noise, a share of its mean received power (radio.abstraction.doppler).
-            mean_own = own.mean(axis=(1, 2), keepdims=True) * doppler[t][rows][:, None, None]
+            mean_own = own[..., pssch_bins].mean(axis=(1, 2), keepdims=True) * doppler[t][rows][:, None, None]
             sinr = own / (total[rows] - own + mean_own)
-            if not self.fading:  # one SINR per bin for the whole subframe: (n, bins)
-                sinr = sinr[:, 0, :]
             # The PSCCH's SINR at the PSSCH's power density, as its table's axis (it undoes the boost).
             sci_ok = self._rng.random(rows.size) >= pscch_bler(
-                pscch_effective_sinr_db(sinr[..., pscch_bins] / PSCCH_AMPLITUDE ** 2, per_symbol=self.fading))
+                pscch_effective_sinr_db(sinr[..., pscch_bins] / PSCCH_AMPLITUDE ** 2, per_symbol=True))
             rows, sinr = rows[sci_ok], sinr[sci_ok]
             n = rows.size
             if not n:
                 continue
             bler = pssch_bler(tx.sci.mcs, fmt.n_prb, tx.sci.transmission_format, pssch_effective_sinr_db(
-                sinr[..., pssch_bins], BITS_PER_SYMBOL[fmt.scheme], per_symbol=self.fading))
+                sinr[..., pssch_bins], BITS_PER_SYMBOL[fmt.scheme], per_symbol=True))
             crc_ok = self._rng.random(n) >= bler
             rsrp = power[t][rows][:, :, pssch_bins].reshape(n, -1).mean(axis=1)
             found.append((rows, np.full(n, t), crc_ok, rsrp))
-        return self._finish(outcome, on_air, layouts, heard, total.mean(axis=1), found)
+        mean_total = np.full((receivers.size, self.n_bins), self.noise_re_mw)
+        mean_total[:, used] = total.mean(axis=1)
+        return self._finish(outcome, on_air, layouts, heard, mean_total, found)
 
     def _flat(self, outcome, on_air, layouts, power_mw, share, heard):
         """`receptions` without fading, in one compiled pass (_flat_sinrs): one SINR per RB for the
