@@ -17,7 +17,8 @@ demo: $(STAMP)
 	$(VENV)/bin/hil run scenarios/hil3.toml --out out/demo/hil3-predictive
 	$(VENV)/bin/hil run scenarios/hil3.toml --set app.mode=baseline --out out/demo/hil3-baseline
 	$(VENV)/bin/hil compare out/demo/hil3-predictive out/demo/hil3-baseline
-	@echo "plots: out/demo/pssch.png out/demo/hil3-*/status.png out/demo/hil3-*/trajectory.png"
+	$(VENV)/bin/hil run scenarios/highway_density.toml --set run.duration_ms=1000 --out out/demo/highway-density
+	@echo "plots: out/demo/pssch.png out/demo/hil3-*/status.png out/demo/hil3-*/trajectory.png out/demo/highway-density/*.png"
 
 test: $(STAMP)
 	$(PY) -m pytest
