@@ -203,13 +203,13 @@ class SubframeAbstraction:
         # The PSCCH's effective SINR on its table's axis (pscch_effective_sinr_db: the boost is undone).
         sci_ok = self._rng.random(t.size) >= pscch_bler(10.0 * np.log10(pscch_lin[t, rows]) - PSCCH_BOOST_DB)
         t, rows = t[sci_ok], rows[sci_ok]
+        formats = [layout[4] for layout in layouts]
+        eff_db = 10.0 * np.log10(pssch_lin[t, rows])
         bler = np.empty(t.size)
-        for key in {layouts[i][4] for i in set(t.tolist())}:  # one table look-up per PSSCH format
-            tx = [i for i in range(len(on_air)) if layouts[i][4] == key]
-            mine = np.isin(t, tx)
-            sci = on_air[tx[0]][1].sci
-            bler[mine] = pssch_bler(sci.mcs, key.n_prb, sci.transmission_format,
-                                    10.0 * np.log10(pssch_lin[t[mine], rows[mine]]))
+        for key in set(formats):  # one table look-up per PSSCH format (usually one for all)
+            mine = np.array([f == key for f in formats])[t] if len(set(formats)) > 1 else slice(None)
+            sci = on_air[formats.index(key)][1].sci
+            bler[mine] = pssch_bler(sci.mcs, key.n_prb, sci.transmission_format, eff_db[mine])
         crc_ok = self._rng.random(t.size) >= bler
         found = [(rows, t, crc_ok, rsrp[t, rows])] if t.size else []
         return self._finish(outcome, on_air, layouts, heard, total, found)
