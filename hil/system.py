@@ -255,22 +255,15 @@ class SystemLevel:
                 [on_air[t][1].sci.reservation_ms for t in tx[sci].tolist()], rsrp_dbm[sci]))
         # The rows VehicleStack.hear writes (log_line of its rx / pssch_crc_fail dicts), a transmission's
         # fixed fields written once.
-        if not rx.size:
-            return
-        heads, tails = [], []
-        for sender, _, _ in outcome.on_air:
+        lines = []
+        for t, (sender, _, _) in enumerate(outcome.on_air):
             p = packets[sender]
-            heads += [f"{k},rx,{self.ids[sender]},{p.seq},{p.subchannel},{p.created_subframe},",
-                      f"{k},pssch_crc_fail,,,{p.subchannel},,"]
-            tails += [f",{p.n_subchannels},\r\n", ",,\r\n"]
-        which = 2 * tx + ~ok  # per reception: its transmission's rx or pssch_crc_fail fields
-        lines = (np.array(heads, dtype=object)[which] + np.array(rsrp_texts(rsrp_dbm), dtype=object)
-                 + np.array(tails, dtype=object)[which])
-        # Receptions come grouped by receiver: one join per receiver.
-        starts = np.flatnonzero(np.r_[True, rx[1:] != rx[:-1]])
-        ends = np.r_[starts[1:], rx.size]
-        for j, lo, hi in zip(outcome.receivers[rx[starts]].tolist(), starts.tolist(), ends.tolist()):
-            self.logs[j].lines.append("".join(lines[lo:hi]))
+            lines.append((f"{k},rx,{self.ids[sender]},{p.seq},{p.subchannel},{p.created_subframe},",
+                          f",{p.n_subchannels},\r\n", f"{k},pssch_crc_fail,,,{p.subchannel},,"))
+        logs = [self.logs[j].lines for j in outcome.receivers[rx].tolist()]
+        for log, t, passed, text in zip(logs, tx.tolist(), ok.tolist(), rsrp_texts(rsrp_dbm)):
+            head, tail, failed = lines[t]
+            log.append(head + text + tail if passed else failed + text + ",,\r\n")
 
     def _flush(self, status_files, occupancy_file) -> None:
         for log in self.logs:
