@@ -406,6 +406,30 @@ class Scenario:
             _require(traffic.payload_bytes * 8 <= fmt.tbs, f"{at}.payload_bytes",
                      f"{traffic.payload_bytes} bytes do not fit the transport block of MCS {traffic.mcs} on "
                      f"{pool.pssch_n_prb(width)} PRB ({fmt.tbs // 8} bytes)")
+        if self.radio.phy == "abstract":
+            self._validate_tables(pool)
+
+    def _validate_tables(self, pool) -> None:
+        """The system level decodes from BLER tables: every format a vehicle can send needs one (the
+        error names the `hil link` command that makes it), before the run rather than at its first packet."""
+        from radio.abstraction.tables import MissingTableError, default_tables
+
+        tables = default_tables()
+        try:
+            tables.pscch_levels()
+        except MissingTableError as error:
+            raise ScenarioError(f"radio.phy: {error}") from None
+        for i, v in enumerate(self.vehicles):
+            traffic = self.traffic_of(v)
+            with_mac = traffic.scheduler == "mac" or self._app_config(v) is not None
+            if not (traffic.enabled or with_mac):
+                continue
+            n_prb = pool.pssch_n_prb(self.mac.subchannels_per_tx if with_mac else 1)
+            try:
+                tables.pssch_levels(traffic.mcs, n_prb, traffic.transmission_format)
+            except MissingTableError as error:
+                at = f"vehicles[{i}].traffic" if v.traffic is not None else "traffic"
+                raise ScenarioError(f"{at}.mcs: {error}") from None
 
     def app_platoon(self) -> tuple[int, ...] | None:
         """The application's platoon (leader first), or None if its leader leads none."""

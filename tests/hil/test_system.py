@@ -105,3 +105,17 @@ def test_traffic_next_due_and_mac_next_event_let_a_caller_skip():
             wake = [w for w in (skipping[0].next_due(k + 1), skipping[1].next_event(k + 1)) if w is not None]
             k = min(wake) if wake else 3000
         assert got_every == got_skip and len(got_every) > 20
+
+
+def test_a_format_without_a_table_is_refused_before_the_run_naming_the_command(tmp_path, monkeypatch):
+    import shutil
+
+    from radio.abstraction import tables
+
+    shutil.copy(tables.TABLE_DIR / "pscch.csv", tmp_path)  # the PSCCH's table, and no PSSCH one
+    monkeypatch.setattr(tables, "default_tables", lambda: tables.TableSet(tmp_path))
+    with pytest.raises(ScenarioError, match=r"traffic\.mcs: no PSSCH BLER table for MCS 5.*make it with: hil link pssch --mcs 5"):
+        dense(20, 100)
+    (tmp_path / "pscch.csv").unlink()
+    with pytest.raises(ScenarioError, match=r"radio\.phy: no PSCCH BLER table.*make it with: hil link pscch"):
+        dense(20, 100)
