@@ -119,3 +119,27 @@ def test_a_format_without_a_table_is_refused_before_the_run_naming_the_command(t
     (tmp_path / "pscch.csv").unlink()
     with pytest.raises(ScenarioError, match=r"radio\.phy: no PSCCH BLER table.*make it with: hil link pscch"):
         dense(20, 100)
+
+
+@pytest.mark.processes
+def test_hil_run_of_the_paper_platoon_at_the_system_level(tmp_path):
+    # The paper's 3-vehicle platoon (real SUMO in-process, MAC, parallel communications, CACC) through
+    # `hil run` with phy = "abstract": the testbed's run directory, one process.
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    result = subprocess.run([sys.executable, "-m", "hil.cli", "run", str(SCENARIOS / "hil3.toml"), "--out", str(out),
+                             "--set", 'radio.phy="abstract"', "--set", "run.duration_ms=4000"],
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout + result.stderr
+    for name in ("scenario.json", "system.json", "trajectory.csv", "status-2.csv", "app-1.json", "metrics.json",
+                 "status.png", "prr_by_distance.csv"):
+        assert (out / name).exists(), name
+    metrics = json.loads((out / "metrics.json").read_text())
+    followers = metrics["status"]["followers"]
+    assert set(followers) == {"2", "3"}
+    for f in followers.values():
+        assert f["all_packets_per_s"] < 30  # prediction: far fewer than the 100/s of the 10 ms baseline
+        assert f["max_gap_shortfall_m"] < 0.5  # the CACC keeps the gap on the leader's commands
+    assert json.loads((out / "system.json").read_text())["subframes_completed"] == 4000
