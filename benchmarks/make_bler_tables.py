@@ -4,8 +4,8 @@ Every table: AWGN, the real receiver (DMRS channel estimation), one subchannel o
 takes N_PRB of it, the PSCCH the other 2). A PSSCH table takes two passes of `hil link`: a coarse one
 (0.5 dB steps from just below the Shannon bound of the format's spectral efficiency, 20 errors or 300
 frames a point, until a point falls below BLER 0.01) finds the waterfall, which is ~0.5 dB wide in
-AWGN; the fine one (0.1 dB steps across it, from the last coarse point where every frame failed to 1 dB past
-the first below 0.01) writes the table, each point ending after 100 frame errors or 1500 frames (a 10 % point: ~1000
+AWGN; the fine one (0.1 dB steps across it, from 0.5 dB before the last coarse point where every frame failed
+to 1 dB past the first below 0.01) writes the table, each point ending after 100 frame errors or 1500 frames (a 10 % point: ~1000
 frames, a relative standard error of ~10 %, a few hundredths of a dB on these slopes), until a point
 falls below BLER 0.003. The PSCCH's curve spans ~5 dB: one pass in 0.5 dB steps. Jobs run in priority order (the PSCCH, the scenarios' formats, the
 validation MCS, then the rest of the grid) and the script is resumable: a table whose file says
@@ -92,11 +92,13 @@ def command(experiment: str, mcs: int, fmt: int, n_prb: int, path: Path, workers
 
 
 def waterfall(coarse_csv: Path) -> str:
-    """The fine pass's START:STOP:STEP: from the last coarse point where every frame failed (a point of
-    40 frames at BLER 0.93 can be 0.83 in the fine pass) to 1 dB past the first below 0.01."""
+    """The fine pass's START:STOP:STEP: from 0.5 dB before the last coarse point where every frame
+    failed (a point of 40 frames at BLER 0.93 can be 0.83 in the fine pass) to 1 dB past the first
+    below 0.01."""
     with coarse_csv.open() as handle:
         points = [(float(r["snr_db"]), float(r["bler"])) for r in csv.DictReader(handle)]
-    start = max((s for s, b in points if b >= 1.0), default=points[0][0])
+    # Half a coarse step earlier still: 20 failures in 20 frames is a BLER of 0.9 or so.
+    start = max((s for s, b in points if b >= 1.0), default=points[0][0]) - STEP_DB
     stop = min((s for s, b in points if b < COARSE_MIN_BLER and s > start), default=points[-1][0] + STEP_DB)
     # 1 dB more: short blocks' waterfalls are wider than the coarse pass sees; the fine pass ends
     # after its first point below MIN_BLER anyway.

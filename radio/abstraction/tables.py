@@ -13,7 +13,7 @@ Interpolation, in three steps (each a named choice, checked in tests/radio/abstr
   with the slope (dB per decade) of its last measured segment: turbo waterfalls steepen, so this errs
   on the pessimistic side. Above 10^-8 of that extrapolation the BLER is 0; below the curve's first
   point it is 1. A curve still at BLER >= 0.9 at its highest SNR is a format that never decodes
-  (MCS 19-20 of format 0 on 24 PRB: TBS and CRCs exceed the bits sent once the guard symbol is
+  (MCS 20 of format 0, at every size: TBS and CRCs exceed the bits sent once the guard symbol is
   punctured): BLER 1 at every SNR.
 - Between PRB counts: the SNR at each BLER level is linear in log(N_PRB) between the two nearest
   tables of the same (MCS, format) (the code rate of one MCS is nearly the same at every size, and the
@@ -33,7 +33,7 @@ import numpy as np
 
 TABLE_DIR = Path(__file__).resolve().parent.parent / "data" / "bler"
 # BLER levels of the SNR(log BLER) representation: every 0.01 decade from 1 down to 1e-8 (a measured
-# point comes back within 1 % of its BLER through the two interpolations).
+# point comes back within 3 % of its BLER through the two interpolations, 0.01 decade = 2.3 %).
 LOG_BLER_LEVELS = np.round(np.arange(0.0, -8.0001, -0.01), 6)
 # How far outside the tables' PRB counts the size interpolation extrapolates (a factor in N_PRB).
 PRB_EXTRAPOLATION_FACTOR = 2.0

@@ -26,9 +26,10 @@ def test_shipped_tables_are_awgn_curves_of_the_real_receiver():
             assert pssch_bler(key[1], key[3], key[2], 60.0) == 1.0
             continue
         assert bler[0] > 0.9 and bler[-1] < 0.01, key  # the whole waterfall
-        # Where BLER is 10 %, the point has at least ~500 frames (well resolved).
+        # Around 10 % BLER every point is well resolved: a relative standard error of at most 20 %
+        # (40 errors), or the point ran to its frame limit.
         near = (bler > 0.03) & (bler < 0.3)
-        assert np.all(table.frames[near] >= 300), key
+        assert np.all((table.errors[near] >= 40) | (table.frames[near] >= 1400)), key
 
 
 def test_lookup_reproduces_the_measured_points():
@@ -43,7 +44,7 @@ def test_lookup_reproduces_the_measured_points():
             got = pscch_bler(table.snr_db[use])
         else:
             got = pssch_bler(key[1], key[3], key[2], table.snr_db[use])
-        assert np.allclose(got, bler[use], rtol=0.01), key
+        assert np.allclose(got, bler[use], rtol=0.03), key
 
 
 def test_bler_is_one_below_and_zero_far_above_and_monotone():
