@@ -20,6 +20,9 @@ waveforms is done here with powers per resource element:
 - On a fading link, what its Doppler makes noise joins the interference: inter-carrier interference and
   our DMRS receiver's estimation error, a share of its mean received power (radio.abstraction.doppler,
   from the link's f_d; the estimation term is calibrated on our IQ receiver).
+- A carrier frequency offset f = (ppm_tx - ppm_rx) 1e-6 f_c (with the scene's CFO on, fading or not):
+  our receiver's loss to the apparent offset f + nu (nu the fading realisation's mean Doppler over the
+  subframe) comes off each effective SINR (radio.abstraction.cfo, calibrated on our IQ receiver).
 - Decoding: per data symbol, the SC-FDMA post-MMSE SINR of the allocation (the DFT spreading gives
   every data symbol one SINR), then MIESM over the symbols (radio.abstraction.mutual_information);
   the PSCCH's at the PSSCH's power density through the PSCCH table, then, if the SCI got through, the
@@ -34,6 +37,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from radio.abstraction.cfo import cfo_penalty_db
 from radio.abstraction.doppler import doppler_noise_fraction
 from radio.abstraction.mutual_information import pscch_effective_sinr_db, pssch_effective_sinr_db
 from radio.abstraction.tables import pscch_bler, pssch_bler
@@ -84,6 +88,14 @@ class SubframeAbstraction:
         self._doppler_noise: dict = {}
         self._steering: dict = {}
         self._quiet: SubframeOutcome | None = None  # the outcome of a subframe nobody transmits in
+        # Per node, its oscillator's offset in Hz at the carrier (radio.channel.link.cfo_hz of a link is
+        # the difference); None when the scene has no CFO.
+        ppm = np.array(scene.spec.cfo_ppm, float) if scene.spec.cfo_ppm else np.zeros(len(scene.ids))
+        self._oscillator_hz = ppm * 1e-6 * scene.carrier_hz if scene.spec.cfo and np.any(ppm) else None
+        # One-symbol pairs of FADING_SYMBOLS, for the realisation's mean Doppler (_gains).
+        inst = self._instants
+        self._pairs = np.flatnonzero(np.diff(np.array(FADING_SYMBOLS)) == 1) if self.fading else np.zeros(0, np.int64)
+        self._pair_s = float(np.mean(inst[self._pairs + 1] - inst[self._pairs])) / numerology.sample_rate_hz if self.fading else 1.0
 
     def _layout(self, tx: SidelinkTransmission):
         """(power share per RE per frequency bin (n_bins,), PSCCH bins, PSSCH bins, L_subCH, PSSCH
@@ -107,8 +119,10 @@ class SubframeAbstraction:
         share[pscch_bins] = unit * PSCCH_AMPLITUDE ** 2
         return share, pscch_bins, pssch_bins, n_subchannels, fmt
 
-    def _gains(self, i: int, j: int, subframe: int) -> np.ndarray:
-        """|H|^2 of link i -> j per (data symbol, frequency bin), from its FadingChannel (the emulator's)."""
+    def _gains(self, i: int, j: int, subframe: int) -> tuple[np.ndarray, float]:
+        """|H|^2 of link i -> j per (data symbol, frequency bin), from its FadingChannel (the emulator's),
+        and the realisation's mean Doppler in Hz (its rotation between adjacent data symbols, as the
+        receiver's cyclic-prefix estimate sees it: radio.abstraction.cfo)."""
         fading = self.scene.fading(i, j)
         g = fading.tap_gains(subframe * self.numerology.samples_per_subframe + self._instants)  # (taps, symbols)
         delays = tuple(fading.tap_delays_samples.tolist())
@@ -116,7 +130,9 @@ class SubframeAbstraction:
         if steering is None:  # per tap delay profile: exp(-j 2 pi f tau), (taps, bins)
             tau = fading.tap_delays_samples / fading.sample_rate_hz
             steering = self._steering[delays] = np.exp(-2j * np.pi * tau[:, None] * self._bin_hz[None, :])
-        return np.abs(g.T @ steering) ** 2
+        h = g.T @ steering
+        rotation = np.sum(h[self._pairs + 1] * h[self._pairs].conj())
+        return np.abs(h) ** 2, float(np.angle(rotation)) / (2 * np.pi * self._pair_s)
 
     def _doppler(self, i: int, j: int) -> float:
         """The share of link i -> j's power its Doppler turns into noise at our receiver (cached):
@@ -127,6 +143,16 @@ class SubframeAbstraction:
             share = self._doppler_noise[(i, j)] = float(doppler_noise_fraction(
                 f.doppler_hz, f.doppler_spectrum, f.v2v_speed_ratio))
         return share
+
+    def _cfo_penalty(self, channel: str, offset: tuple, eff_db: np.ndarray):
+        """What the links' CFO costs our receiver, in dB of effective SINR (radio.abstraction.cfo)."""
+        return 0.0 if self._oscillator_hz is None else cfo_penalty_db(channel, offset[0], offset[1], eff_db)
+
+    def _cfo(self, i: int, receivers: np.ndarray) -> np.ndarray:
+        """The CFO (Hz) of links i -> receivers (radio.channel.link.cfo_hz), 0 without the scene's CFO."""
+        if self._oscillator_hz is None:
+            return np.zeros(receivers.size)
+        return self._oscillator_hz[i] - self._oscillator_hz[receivers]
 
     def receptions(self, subframe: int, transmissions: dict, positions, velocities=None) -> "SubframeOutcome":
         """What every node heard in subframe k from {node id: (SidelinkTransmission, tx_power_dbm)}; all
@@ -153,10 +179,12 @@ class SubframeAbstraction:
         # Received power per RE, (T, R, instants, RB); without fading one instant says it all.
         power = (budget.power_mw * heard)[:, :, None, None] * share[:, None, None, :]  # (T, R, symbols, bins)
         doppler = np.zeros(heard.shape)
+        mean_doppler = np.zeros(heard.shape)  # of each link's fading realisation in this subframe
         if self.fading:
             power = np.repeat(power, len(FADING_SYMBOLS), axis=2)
             for t, c in zip(*np.nonzero(heard)):
-                power[t, c] *= self._gains(on_air[t][0], receivers[c], subframe)
+                gains, mean_doppler[t, c] = self._gains(on_air[t][0], receivers[c], subframe)
+                power[t, c] *= gains
                 doppler[t, c] = self._doppler(on_air[t][0], receivers[c])
         total = power.sum(axis=0) + self.noise_re_mw  # (R, instants, RB)
         found = []  # (receiver column, transmission, CRC passed, PSSCH-RSRP) per decoded SCI
@@ -168,15 +196,17 @@ class SubframeAbstraction:
             # Doppler makes noise, a share of its mean received power (radio.abstraction.doppler).
             mean_own = own.mean(axis=(1, 2), keepdims=True) * doppler[t][rows][:, None, None]
             sinr = own / (total[rows] - own + mean_own)
+            offset = (self._cfo(on_air[t][0], receivers[rows]), mean_doppler[t][rows])  # CFO, nu (Hz)
             # The PSCCH's SINR at the PSSCH's power density, as its table's axis (it undoes the boost).
-            sci_ok = self._rng.random(rows.size) >= pscch_bler(
-                pscch_effective_sinr_db(sinr[:, :, pscch_bins] / PSCCH_AMPLITUDE ** 2, per_symbol=True))
-            rows, sinr = rows[sci_ok], sinr[sci_ok]
+            eff = pscch_effective_sinr_db(sinr[:, :, pscch_bins] / PSCCH_AMPLITUDE ** 2, per_symbol=True)
+            sci_ok = self._rng.random(rows.size) >= pscch_bler(eff - self._cfo_penalty("pscch", offset, eff))
+            rows, sinr, offset = rows[sci_ok], sinr[sci_ok], (offset[0][sci_ok], offset[1][sci_ok])
             n = rows.size
             if not n:
                 continue
-            bler = pssch_bler(tx.sci.mcs, fmt.n_prb, tx.sci.transmission_format, pssch_effective_sinr_db(
-                sinr[:, :, pssch_bins], BITS_PER_SYMBOL[fmt.scheme], per_symbol=True))
+            eff = pssch_effective_sinr_db(sinr[:, :, pssch_bins], BITS_PER_SYMBOL[fmt.scheme], per_symbol=True)
+            bler = pssch_bler(tx.sci.mcs, fmt.n_prb, tx.sci.transmission_format,
+                              eff - self._cfo_penalty("pssch", offset, eff))
             crc_ok = self._rng.random(n) >= bler
             rsrp = power[t][rows][:, :, pssch_bins].reshape(n, -1).mean(axis=1)
             found.append((rows, np.full(n, t), crc_ok, rsrp))

@@ -1,0 +1,109 @@
+"""The CFO penalty of the PHY abstraction against our IQ receiver's curves with a carrier frequency offset
+(radio/data/cfo, made by benchmarks/make_cfo_curves.py): AWGN for the PSCCH, MCS 5 and MCS 14, EVA per
+frame for MCS 5 at 3 and 220 km/h; and its use by the system level's receptions."""
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from radio.abstraction import cfo
+from radio.abstraction.receptions import SubframeAbstraction
+from radio.channel.fading import doppler_hz
+from radio.channel.scene import ChannelScene, ChannelSpec
+from radio.linklevel import genie_channel
+from radio.numerology import NUMEROLOGY_20MHZ
+from radio.sidelink.pool import SubchannelConfig
+from radio.sidelink.transmitter import make_transmission
+
+CURVES = [("pscch", 5), ("pssch", 5), ("pssch", 14)]
+EVA = sorted(cfo.DATA_DIR.glob("eva_mcs05_*kmh_cfo*.csv"))
+
+
+def test_the_shipped_losses_are_the_fit_of_the_shipped_curves():
+    assert cfo.fit_cfo_losses() == (cfo.PSCCH_LOSS_DB, cfo.PSSCH_LOSS_DB)
+    # Measured, not assumed: no loss without an offset, and more for a larger one (0.3 dB of noise in
+    # the PSCCH's coarse curves allowed for).
+    assert cfo.PSCCH_LOSS_DB[0] == 0 and all(p[1] == 0 for p in cfo.PSSCH_LOSS_DB[0])
+    pssch_qpsk = [row[0][1] for row in cfo.PSSCH_LOSS_DB]
+    assert all(b >= a - 0.1 for a, b in zip(pssch_qpsk[:5], pssch_qpsk[1:5])) and pssch_qpsk[4] > 2.0
+
+
+@pytest.mark.parametrize("f", cfo.CFO_GRID_HZ)
+@pytest.mark.parametrize("experiment,mcs", CURVES)
+def test_awgn_curves_within_half_a_db(experiment, mcs, f):
+    """The AWGN tables with the penalty against each measured curve (for the PSSCH, frames lost to the SCI
+    too: 1 - (1 - PSCCH BLER)(1 - PSSCH BLER)) at 10 % BLER."""
+    error = cfo.awgn_error_db(experiment, mcs, f)
+    assert math.isfinite(error) and abs(error) < 0.5, error
+
+
+@pytest.mark.parametrize("path", EVA, ids=[p.stem for p in EVA])
+def test_eva_curves_within_half_a_db(path):
+    measured, error, without = cfo.eva_errors_db(path)
+    if not math.isfinite(measured):
+        pytest.skip(f"{path.stem}: the IQ curve floors above 10 % BLER in its SNR range")
+    # At CFO 0 the penalty is 0 and the error is the abstraction's own (the issue's EVA tolerance, 1 dB:
+    # at 3 km/h our receiver without any offset is 0.53 dB better than predicted, with 300 Hz on the mark).
+    assert abs(error) < (1.0 if "cfo0000" in path.stem else 0.5), (error, without)
+
+
+def test_without_the_penalty_the_abstraction_is_optimistic_at_speed():
+    """The reason for the model: a 1.2 kHz CFO on an opposite-direction link (EVA, 220 km/h) costs our
+    receiver dBs the Doppler terms alone do not predict."""
+    measured, error, without = cfo.eva_errors_db(cfo.DATA_DIR / "eva_mcs05_220kmh_cfo1200.csv")
+    assert without > 1.5 and abs(error) < 0.5
+
+
+def test_penalty_is_the_excess_over_the_doppler_shift_alone():
+    eff = np.array([0.0, 8.0])
+    assert np.all(cfo.cfo_penalty_db("pssch", 0.0, 900.0, eff) == 0)
+    assert np.all(cfo.cfo_penalty_db("pssch", -1200.0, 0.0, eff) == cfo.cfo_penalty_db("pssch", 1200.0, 0.0, eff))
+    assert cfo.cfo_penalty_db("pssch", 1200.0, 600.0, 0.0) == pytest.approx(
+        cfo.offset_loss_db("pssch", 1800.0, 0.0) - cfo.offset_loss_db("pssch", 600.0, 0.0))
+    with pytest.raises(ValueError, match="cfo_hz"):
+        cfo.cfo_penalty_db("pssch", math.nan, 0.0, 0.0)
+    with pytest.raises(ValueError, match="channel"):
+        cfo.offset_loss_db("pdsch", 100.0)
+
+
+POOL = SubchannelConfig(n_subchannels=5, subchannel_size_rb=20)
+
+
+def _decoded(cfo_on: bool, subframes: int = 200) -> float:
+    """The share of MCS 5 transmissions node 2 decodes from node 1 at 250 m without fading, their
+    oscillators 0.305 ppm apart (1.8 kHz at 5.9 GHz)."""
+    spec = ChannelSpec(node_ids=(1, 2), seed=3, shadowing=False, cfo=cfo_on, cfo_ppm=(0.305, 0.0))
+    abstraction = SubframeAbstraction(ChannelScene(spec), POOL, NUMEROLOGY_20MHZ)
+    tx = make_transmission(POOL, bytes(190), 0, 1, 5, 0)
+    pos = np.array([[0.0, 0.0, 1.5], [250.0, 0.0, 1.5]])
+    ok = 0
+    for k in range(subframes):
+        out = abstraction.receptions(k, {1: (tx, TX_POWER_DBM)}, pos)
+        ok += int(out.crc_ok.sum())
+    return ok / subframes
+
+
+TX_POWER_DBM = 17.6  # a PSSCH RE's SNR of 0.6 dB at 250 m: MCS 5's 10 % point (-0.14 dB) + 0.75 dB
+
+
+def test_receptions_apply_the_links_cfo():
+    """A link that decodes without CFO fails with 1.8 kHz, where our receiver needs ~3 dB more."""
+    assert _decoded(False) > 0.9
+    assert _decoded(True) < 0.1
+
+
+def test_mean_doppler_of_a_fading_link_is_its_rotation():
+    """The receptions' nu of a link equals the rotation of the link-level's true channel over the
+    subframe (both from the same FadingChannel), and stays within its maximum Doppler."""
+    velocities = ((30.0, 0.0, 0.0), (-30.0, 0.0, 0.0))
+    spec = ChannelSpec(node_ids=(1, 2), seed=4, fading="eva", velocities_mps=velocities)
+    scene = ChannelScene(spec)
+    abstraction = SubframeAbstraction(scene, POOL, NUMEROLOGY_20MHZ)
+    fd = doppler_hz(60.0, spec.carrier_hz)
+    symbol_s = NUMEROLOGY_20MHZ.samples_per_subframe / 14 / NUMEROLOGY_20MHZ.sample_rate_hz
+    for subframe in (0, 37, 500):
+        _, nu = abstraction._gains(0, 1, subframe)
+        h = genie_channel(scene.fading(0, 1), NUMEROLOGY_20MHZ, subframe * NUMEROLOGY_20MHZ.samples_per_subframe)
+        reference = np.angle(np.sum(h[1:] * h[:-1].conj())) / (2 * np.pi * symbol_s)
+        assert abs(nu) <= fd and nu == pytest.approx(reference, abs=0.05 * fd)
