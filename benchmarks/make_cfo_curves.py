@@ -6,7 +6,7 @@ radio.linklevel.sweep (seed 3; a point ends at 60 errors or 400 frames, a curve 
 its min BLER) into radio/data/cfo/awgn_curves.csv; the fit of cfo.py's a(f), b(f) is printed.
 
 EVA (`eva`): MCS 5 as above, frame by frame (each frame its own EVA channel, Clarke's spectrum at
-5.9 GHz, seed 7, EVA_FRAMES a point, 1 dB steps from -1 dB) at EVA_SPEEDS_KMH and every CFO; each
+5.9 GHz, seed 7, EVA_FRAMES a point, 1 dB steps from -1 dB) at EVA_SPEEDS_KMH and EVA_CFOS_HZ; each
 record holds the decode result and the frame's effective SINRs of its true channel (as
 radio.abstraction.validation: SC-FDMA per symbol, MIESM over the symbols; Doppler terms of doppler.py)
 without and with cfo.py's terms, into radio/data/cfo/eva_mcs05_<kmh>kmh_cfo<f>.csv. The abstraction's
@@ -42,6 +42,7 @@ AWGN_CURVES = (("pscch", 5, 190, np.arange(-8.5, 12.01, 0.5), 0.05),
 EVA_SEED = 7
 EVA_SPEEDS_KMH = (3, 220)
 EVA_FRAMES = 150
+EVA_CFOS_HZ = (0.0, 300.0, 600.0, 1200.0, 1800.0)
 EVA_SNRS_DB = tuple(float(s) for s in range(-1, 10))
 
 
@@ -122,7 +123,7 @@ def frame_record(kmh, snr_db, point, batch, sci_ok, ok, nu, pssch_power, pscch_p
 
 def make_eva(only: str | None) -> None:
     for kmh in EVA_SPEEDS_KMH:
-        for f in cfo.CFO_GRID_HZ:
+        for f in EVA_CFOS_HZ:
             name = eva_name(kmh, f)
             if only and name != only:
                 continue
@@ -144,7 +145,7 @@ def report() -> None:
               + ", ".join(f"{f:g} Hz {cfo.measured_snr_db(curves, experiment, mcs, f):.2f} "
                           f"({cfo.awgn_error_db(experiment, mcs, f, curves):+.2f})" for f in cfo.CFO_GRID_HZ))
     for kmh in EVA_SPEEDS_KMH:
-        for f in cfo.CFO_GRID_HZ:
+        for f in EVA_CFOS_HZ:
             path = cfo.DATA_DIR / f"{eva_name(kmh, f)}.csv"
             if path.exists():
                 m, with_cfo, without = cfo.eva_errors_db(path)
