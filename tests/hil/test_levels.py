@@ -39,7 +39,8 @@ def levels(tmp_path_factory):
 
 def test_losses_by_cause_agree(levels):
     iq, abstract = levels
-    assert iq["attempts"] == abstract["attempts"] > 10_000  # the same traffic: the same judgements
+    # The same traffic; the MACs may drop a few different packets (their sensing differs a little).
+    assert iq["attempts"] > 10_000 and abs(abstract["attempts"] - iq["attempts"]) <= 0.01 * iq["attempts"]
     for cause, n in iq["losses"].items():
         m = abstract["losses"][cause]
         assert abs(m - n) <= max(0.2 * n, 10), (cause, n, m)

@@ -125,7 +125,7 @@ def test_mean_doppler_of_a_fading_link_is_its_rotation():
     fd = doppler_hz(60.0, spec.carrier_hz)
     symbol_s = NUMEROLOGY_20MHZ.samples_per_subframe / 14 / NUMEROLOGY_20MHZ.sample_rate_hz
     for subframe in (0, 37, 500):
-        _, nu = abstraction._gains(0, 1, subframe)
+        _, nu = abstraction._gains(0, 1, subframe, np.arange(abstraction.n_bins))
         h = genie_channel(scene.fading(0, 1), NUMEROLOGY_20MHZ, subframe * NUMEROLOGY_20MHZ.samples_per_subframe)
         reference = np.angle(np.sum(h[1:] * h[:-1].conj())) / (2 * np.pi * symbol_s)
         assert abs(nu) <= fd and nu == pytest.approx(reference, abs=0.05 * fd)
