@@ -143,3 +143,35 @@ def test_hil_run_of_the_paper_platoon_at_the_system_level(tmp_path):
         assert f["all_packets_per_s"] < 30  # prediction: far fewer than the 100/s of the 10 ms baseline
         assert f["max_gap_shortfall_m"] < 0.5  # the CACC keeps the gap on the leader's commands
     assert json.loads((out / "system.json").read_text())["subframes_completed"] == 4000
+
+
+@pytest.mark.processes
+def test_sigterm_stops_a_system_level_run_keeping_its_results(tmp_path):
+    # A service manager's SIGTERM (and an impatient Ctrl-C after it) on `hil run` of the system level:
+    # exit 143 at a subframe boundary, every log ended there, metrics and system.json written, no
+    # traceback.
+    import signal
+    import time
+
+    from conftest import hil_popen, wait_for_file
+
+    out = tmp_path / "run"
+    proc = hil_popen("run", SCENARIOS / "highway_density.toml", "--out", out, "--set", "run.duration_ms=600000",
+                     "--set", "highway.density_veh_per_km=20")
+    wait_for_file(out / "vehicle-1.csv", min_bytes=200)  # the loop has run some 100 ms
+    proc.send_signal(signal.SIGTERM)
+    time.sleep(0.05)
+    try:
+        proc.send_signal(signal.SIGINT)
+    except ProcessLookupError:
+        pass
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 143, stdout + stderr
+    assert "terminated" in stdout and "Traceback" not in stderr
+    system = json.loads((out / "system.json").read_text())
+    done = system["subframes_completed"]
+    assert system["exit_code"] == 143 and 0 < done < 600000
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert not metrics["complete"] and metrics["subframes_done"] == done and metrics["attempts"] > 0
+    for path in out.glob("vehicle-*.csv"):
+        assert path.read_text().splitlines()[-1].startswith(f"{done},end")
