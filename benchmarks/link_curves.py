@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from dataclasses import replace
 from pathlib import Path
 
 from radio.linklevel import LinkConfig, StopRule, sweep

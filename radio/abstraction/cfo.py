@@ -31,7 +31,6 @@ the whole band).
 from __future__ import annotations
 
 import csv
-import math
 from pathlib import Path
 
 import numpy as np

@@ -5,7 +5,6 @@ import filecmp
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from hil.scenario import ScenarioError, load

@@ -2,7 +2,6 @@
 (radio/data/cfo, made by benchmarks/make_cfo_curves.py): AWGN for the PSCCH, MCS 5 and MCS 14, EVA per
 frame for MCS 5 at 3 and 220 km/h; and its use by the system level's receptions."""
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
