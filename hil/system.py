@@ -43,8 +43,8 @@ import numpy as np
 from hil.launcher import RunOutcome, RunSignals, Terminated, write_results
 from hil.scenario import Scenario
 from node.mac import SensingBuffers, record_sensing
-from node.stack import (CBR_EVERY_MS, LOG_FIELDS, STATUS_FIELDS, VehicleStack, end_row, log_line, rsrp_texts,
-                        tx_row)
+from node.stack import (CBR_EVERY_MS, LOG_FIELDS, STATUS_FIELDS, VehicleStack, cbr_row, end_row, log_line,
+                        rsrp_texts, tx_row)
 from radio.abstraction.receptions import SubframeAbstraction
 from radio.channel.scene import ChannelScene
 from radio.numerology import numerology_for_bandwidth
@@ -117,6 +117,7 @@ class SystemLevel:
         duration = scenario.run.duration_ms
         last = duration - 1
         period = scenario.world.control_period_ms
+        power = scenario.radio.tx_power_dbm
         world = trajectory = None
         code, message = 0, "completed"
         self.logs = [_Log(run_dir / f"vehicle-{v}.csv") for v in self.ids]
@@ -161,7 +162,6 @@ class SystemLevel:
                 sending = [i for i, b in enumerate(self.built) if b is not None]
                 if sending:
                     occupancy.writerow([k, " ".join(str(self.ids[i]) for i in sending), len(sending)])
-                power = scenario.radio.tx_power_dbm
                 outcome = self.phy.receptions(k, {self.ids[i]: (self.built[i][0], power) for i in sending},
                                               positions, velocities)
                 packets = {i: self.built[i][1] for i in sending}
@@ -234,9 +234,7 @@ class SystemLevel:
         the MAC's sensing, a row per decoded SCI."""
         if k % CBR_EVERY_MS == 0 and k:  # over subframes k-100 .. k-1, before k's sensing
             for i in self.batch_mac.tolist():
-                cbr = self.stacks[i].mac.channel_busy_ratio(k)
-                self.logs[i].lines.append(log_line(dict(subframe=k, event="cbr",
-                                                        cbr="" if cbr != cbr else f"{cbr:.4f}")))
+                self.logs[i].lines.append(log_line(cbr_row(k, self.stacks[i].mac.channel_busy_ratio(k))))
         column_batch = self._in_batch[outcome.receivers]
         keep = column_batch[outcome.rx] if outcome.rx.size else np.zeros(0, bool)
         rx, tx, ok, rsrp = outcome.rx[keep], outcome.tx[keep], outcome.crc_ok[keep], outcome.rsrp_mw[keep]

@@ -24,7 +24,7 @@ from radio.sidelink import pssch
 from radio.sidelink.transmitter import SidelinkTransmission, make_transmission
 from sumo_bridge.protocol import WorldState
 
-__all__ = ["VehicleStack", "LOG_FIELDS", "STATUS_FIELDS", "CBR_EVERY_MS", "tx_row", "end_row", "log_line",
+__all__ = ["VehicleStack", "LOG_FIELDS", "STATUS_FIELDS", "CBR_EVERY_MS", "tx_row", "cbr_row", "end_row", "log_line",
            "rsrp_to_dbm", "rsrp_texts"]
 
 CBR_EVERY_MS = 100  # a vehicle with a MAC logs its channel busy ratio this often (a "cbr" row)
@@ -65,6 +65,11 @@ def tx_row(subframe: int, packet: Packet) -> dict:
     """The event-log row of a packet sent in this subframe."""
     return dict(subframe=subframe, event="tx", peer="", seq=packet.seq, subchannel=packet.subchannel,
                 created_subframe=packet.created_subframe, rsrp_dbm="", n_subchannels=packet.n_subchannels)
+
+
+def cbr_row(subframe: int, cbr: float) -> dict:
+    """The event-log row of a channel busy ratio (empty when NaN: nothing sensed in the window)."""
+    return dict(subframe=subframe, event="cbr", cbr="" if cbr != cbr else f"{cbr:.4f}")
 
 
 def end_row(completed: int) -> dict:
@@ -205,8 +210,7 @@ class VehicleStack:
         S-RSSI over every sensed subframe) and, with an application, its frames reach it in ms deliver_k."""
         rows = []
         if self.mac is not None and subframe % CBR_EVERY_MS == 0 and subframe:
-            cbr = self.mac.channel_busy_ratio(subframe)  # over subframes k-100 .. k-1, before k's sensing
-            rows.append(dict(subframe=subframe, event="cbr", cbr="" if cbr != cbr else f"{cbr:.4f}"))
+            rows.append(cbr_row(subframe, self.mac.channel_busy_ratio(subframe)))  # k-100 .. k-1, before k's sensing
         if reception is None:
             return rows
         if self.mac is not None:
