@@ -156,6 +156,13 @@ def sc_fdma_sinr(sinr_linear, axis: int = -1) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def sc_fdma_of_mean(mean_ratio: float) -> float:
+    """The SC-FDMA post-MMSE SINR g / (1 - g) of g = mean_k SINR_k / (1 + SINR_k) (sc_fdma_sinr)."""
+    g = min(mean_ratio, 1.0 - 1e-15)
+    return g / (1.0 - g)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _sc_fdma_rows(x: np.ndarray) -> np.ndarray:
     # One pass per row; NaN for a row holding a negative or NaN SINR (the caller's error).
     out = np.empty(x.shape[0])
@@ -168,8 +175,7 @@ def _sc_fdma_rows(x: np.ndarray) -> np.ndarray:
             if not v >= 0.0:
                 bad = True
             acc += v / (1.0 + v)
-        g = min(acc / m, 1.0 - 1e-15)
-        out[r] = np.nan if bad else g / (1.0 - g)
+        out[r] = np.nan if bad else sc_fdma_of_mean(acc / m)
     return out
 
 

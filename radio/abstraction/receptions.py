@@ -40,7 +40,7 @@ from numba import njit
 
 from radio.abstraction.cfo import cfo_penalty_db
 from radio.abstraction.doppler import doppler_noise_fraction
-from radio.abstraction.mutual_information import pscch_effective_sinr_db, pssch_effective_sinr_db
+from radio.abstraction.mutual_information import pscch_effective_sinr_db, pssch_effective_sinr_db, sc_fdma_of_mean
 from radio.abstraction.tables import pscch_bler, pssch_bler
 from radio.channel.scene import ChannelScene
 from radio.modulation import BITS_PER_SYMBOL
@@ -301,8 +301,7 @@ def _flat_sinrs(power_mw, share, noise_re, pscch_lo, pscch_n, pssch_lo, pssch_n)
                     own = p * share[t, b]
                     x = own / (total[r, b] - own)
                     acc += x / (1.0 + x)
-                g = min(acc / n, 1.0 - 1e-15)
-                out[t, r] = g / (1.0 - g)
+                out[t, r] = sc_fdma_of_mean(acc / n)
             rsrp[t, r] = p * share[t, pssch_lo[t]]
     return pscch, pssch, rsrp, total
 
