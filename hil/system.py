@@ -53,6 +53,8 @@ from radio.numerology import numerology_for_bandwidth
 __all__ = ["SystemLevel", "run_system"]
 
 FLUSH_EVERY_MS = 100
+# What the batched hearing needs of a transmission on air (SystemLevel.built)
+_SENT_FIELDS = ("sender_id", "seq", "subchannel", "created_subframe", "n_subchannels", "reservation_ms")
 _NEVER = np.iinfo(np.int64).max
 
 
@@ -144,6 +146,7 @@ class SystemLevel:
         self._in_batch[self.batch] = True
         self._has_mac = np.zeros(len(self.ids), bool)
         self._has_mac[self.batch_mac] = True
+        self._all_batch_mac = self.batch_mac.size == len(self.ids)
         self._velocities = np.array([v.velocity_mps for v in scenario.vehicles], float)
         self.completed = 0
         self.cost_s = 0.0
@@ -212,7 +215,7 @@ class SystemLevel:
                     occupancy.writerow([k, " ".join(str(self.ids[i]) for i in sending), len(sending)])
                 outcome = self.phy.receptions(k, {self.ids[i]: (self.built[i][0], power) for i in sending},
                                               positions, velocities)
-                packets = {i: self.built[i][1] for i in sending}
+                sent = {i: self.built[i][1] for i in sending}
                 if k < last:  # TX_{k+1} before RX_k is heard, as in a vehicle process
                     self.built = {}
                     due = self.batch[self.wake[self.batch] == k + 1] if self.batch.size else self.batch
@@ -227,7 +230,7 @@ class SystemLevel:
                     if world is not None and k + 1 < last and (k + 1) % period == 0:
                         commands[self.ids[i]] = stack.command(following)
                 if self.batch.size:
-                    self._hear_batch(k, outcome, packets)
+                    self._hear_batch(k, outcome, sent)
                     if world is not None and k + 1 < last and (k + 1) % period == 0:
                         commands.update({self.ids[i]: self.stacks[i].command(following) for i in self.batch})
                 state = following
@@ -283,39 +286,37 @@ class SystemLevel:
             stack = self.stacks[i]
             tx, packet = stack.next_transmission(k, state)
             if packet is not None:
-                self.built[i] = (tx, packet)
+                self.built[i] = (tx, (self.ids[i], packet.seq, packet.subchannel, packet.created_subframe,
+                                      packet.n_subchannels, tx.sci.reservation_ms))
                 self.logs.add(i, log_line(tx_row(k, packet)))
             wake = stack.wakeup(k + 1)
             self.wake[i] = _NEVER if wake is None else wake
 
-    def _hear_batch(self, k: int, outcome, packets: dict) -> None:
+    def _hear_batch(self, k: int, outcome, sent: dict) -> None:
         """What VehicleStack.hear does, for all the batched vehicles of subframe k at once: the CBR row,
-        the MAC's sensing, a row per decoded SCI."""
+        the MAC's sensing, a row per decoded SCI. sent: vehicle index -> its transmission's _SENT_FIELDS."""
         if k % CBR_EVERY_MS == 0 and k:  # over subframes k-100 .. k-1, before k's sensing
             for i in self.batch_mac.tolist():
                 self.logs.add(i, log_line(cbr_row(k, self.stacks[i].mac.channel_busy_ratio(k))))
-        column_batch = self._in_batch[outcome.receivers]
-        keep = column_batch[outcome.rx] if outcome.rx.size else np.zeros(0, bool)
-        rx, tx, ok, rsrp = outcome.rx[keep], outcome.tx[keep], outcome.crc_ok[keep], outcome.rsrp_mw[keep]
-        with np.errstate(divide="ignore"):
-            rsrp_dbm = np.where(rsrp > 0, 10 * np.log10(rsrp), -np.inf)
-        # Per transmission on air: what its SCI says (subchannel, L_subCH, reservation) and its packet.
-        sci = np.array([(tx_.subchannel, layout.n_subchannels, tx_.sci.reservation_ms)
-                        for (_, tx_, _), layout in zip(outcome.on_air, outcome.layouts)], np.int64).reshape(-1, 3)
+        receivers, rx, tx, ok, rsrp = outcome.receivers, outcome.rx, outcome.tx, outcome.crc_ok, outcome.rsrp_mw
+        if not self._all_batch_mac:  # the decoded SCIs of the batched receivers only
+            keep = self._in_batch[receivers][rx]
+            rx, tx, ok, rsrp = rx[keep], tx[keep], ok[keep], rsrp[keep]
+        rsrp_dbm = np.full(rsrp.size, -np.inf)
+        np.log10(rsrp, out=rsrp_dbm, where=rsrp > 0)
+        rsrp_dbm[rsrp > 0] *= 10.0
+        # Per transmission on air (scenario order): sender id, seq, subchannel, created, L_subCH, reservation.
+        fields = np.array([sent[i] for i, _, _ in outcome.on_air], np.int64).reshape(-1, len(_SENT_FIELDS))
+        rx_nodes = receivers[rx]
         if self.batch_mac.size:
-            has_mac = self._has_mac
-            listening = column_batch & has_mac[outcome.receivers]
             # As sensing_report and SpsMac.observe take it: S-RSSI through dBm, SCIs by their first subchannel.
-            s_rssi_mw = through_dbm(outcome.s_rssi_mw[listening])
-            mine = has_mac[outcome.receivers[rx]]
+            listening = slice(None) if self._all_batch_mac else self._in_batch[receivers] & self._has_mac[receivers]
+            mine = slice(None) if self._all_batch_mac else self._has_mac[rx_nodes]
             t = tx[mine]
-            record_sensing(self.buffers, outcome.receivers[listening], k, s_rssi_mw,
-                           (outcome.receivers[rx[mine]], sci[t, 0], sci[t, 1], sci[t, 2], rsrp_dbm[mine]))
+            record_sensing(self.buffers, receivers[listening], k, through_dbm(outcome.s_rssi_mw[listening]),
+                           (rx_nodes[mine], fields[t, 2], fields[t, 4], fields[t, 5], rsrp_dbm[mine]))
         # The rows VehicleStack.hear writes (node.eventlog), all receivers' at once.
-        sent = [packets[sender] for sender, _, _ in outcome.on_air]
-        fields = np.array([(self.ids[sender], p.seq, p.subchannel, p.created_subframe, p.n_subchannels)
-                           for (sender, _, _), p in zip(outcome.on_air, sent)], np.int64).reshape(-1, 5)
-        self.logs.add_rows(outcome.receivers[rx], *reception_rows(k, tx, ok, rsrp_dbm, *fields.T))
+        self.logs.add_rows(rx_nodes, *reception_rows(k, tx, ok, rsrp_dbm, *fields[:, :5].T))
 
     def _flush(self, status_files, occupancy_file) -> None:
         self.logs.flush()

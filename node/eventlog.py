@@ -43,7 +43,7 @@ def rsrp_texts(rsrp_dbm) -> list[str]:
 
 def log_line(row: dict) -> str:
     """One row as csv.DictWriter writes it (LOG_FIELDS order, missing fields empty, \\r\\n)."""
-    return ",".join(str(row.get(name, "")) for name in LOG_FIELDS) + "\r\n"
+    return ",".join([str(row.get(name, "")) for name in LOG_FIELDS]) + "\r\n"
 
 
 def tx_row(subframe: int, packet) -> dict:

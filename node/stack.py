@@ -91,7 +91,7 @@ class VehicleStack:
         event = self.mac.next_event(k)
         if self._waiting is not None and event is None:
             return k  # a packet waits for a grant the MAC has not found yet: ask every subframe
-        return min((e for e in (due, event) if e is not None), default=None)
+        return due if event is None else event if due is None else min(due, event)
 
     def _scheduled_packet(self, k: int):
         """(packet, grant) or (None, None): the generator's packet waits for the subframe and

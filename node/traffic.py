@@ -127,7 +127,9 @@ class PeriodicTraffic:
         created = subframe - self.latency_ms
         if not self.config.enabled or created < self.offset_ms or (created - self.offset_ms) % self.config.period_ms:
             return None
-        sub = self.config.subchannel if self.config.subchannel >= 0 else int(self._rng.integers(self.n_subchannels))
+        sub = self.config.subchannel
+        if sub < 0:  # the generator's own random subchannel; the MAC's grant decides it otherwise
+            sub = int(self._rng.integers(self.n_subchannels)) if self.config.scheduler == "own" else 0
         header = payload_header(self.node_id, self._seq, created)
         payload = header + bytes(self.size_of(self._seq) - HEADER_BYTES)
         packet = Packet(self.node_id, self._seq, created, sub, payload)

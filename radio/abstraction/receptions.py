@@ -383,20 +383,48 @@ def _flat_blers(heard, pscch_lin, pssch_lin, penalties, pscch_boost_db, pscch_le
     links = np.empty((heard.sum(), 2), np.int64)
     sci = np.empty(links.shape[0])
     data = np.empty(links.shape[0])
+    penalised = penalties.shape[1] > 0
+    sci_range = _linear_range(pscch_levels, pscch_boost_db)
     n = 0
     for t in range(n_tx):
+        data_range = _linear_range(pssch_levels[t], 0.0)
         for r in range(n_rx):
             if heard[t, r]:
                 links[n, 0], links[n, 1] = t, r
-                eff = 10.0 * np.log10(pscch_lin[t, r]) - pscch_boost_db
-                eff_data = 10.0 * np.log10(pssch_lin[t, r])
-                if penalties.shape[1]:
-                    eff -= penalties[0, n]
-                    eff_data -= penalties[1, n]
-                sci[n] = bler_at(pscch_levels, eff)
-                data[n] = bler_at(pssch_levels[t], eff_data)
+                if penalised:
+                    sci[n] = bler_at(pscch_levels, 10.0 * np.log10(pscch_lin[t, r]) - pscch_boost_db - penalties[0, n])
+                    data[n] = bler_at(pssch_levels[t], 10.0 * np.log10(pssch_lin[t, r]) - penalties[1, n])
+                else:
+                    sci[n] = _bler_of_linear(pscch_levels, pscch_lin[t, r], pscch_boost_db, sci_range)
+                    data[n] = _bler_of_linear(pssch_levels[t], pssch_lin[t, r], 0.0, data_range)
                 n += 1
     return links, sci, data
+
+
+# Outside this relative margin of a table's first and last level a linear SINR's BLER (1 or 0) is
+# decided without its logarithm; within it bler_at decides, so the result is bler_at's exactly.
+_LEVEL_MARGIN = 1e-9
+
+
+@njit(cache=True, nogil=True)
+def _linear_range(levels, offset_db):
+    """The linear SINRs below which bler_at(levels, 10 log10 x - offset_db) is surely 1 and above which
+    it is surely 0 (inf, inf for a format that never decodes)."""
+    if np.isinf(levels[0]):
+        return np.inf, np.inf
+    return (10.0 ** ((levels[0] + offset_db) / 10.0) * (1.0 - _LEVEL_MARGIN),
+            10.0 ** ((levels[-1] + offset_db) / 10.0) * (1.0 + _LEVEL_MARGIN))
+
+
+@njit(cache=True, nogil=True)
+def _bler_of_linear(levels, x, offset_db, linear_range):
+    """bler_at(levels, 10 log10 x - offset_db), the logarithm taken only within the table's range
+    (most links of a dense road are far below it or far above)."""
+    if x < linear_range[0]:
+        return 1.0
+    if x > linear_range[1]:
+        return 0.0
+    return bler_at(levels, 10.0 * np.log10(x) - offset_db)
 
 
 @njit(cache=True, nogil=True)

@@ -58,23 +58,24 @@ def make_transmission(
     pscch_cyclic_shift: int = 0,
 ) -> SidelinkTransmission:
     """A transmission carrying `payload`, zero-padded to the TBS; ValueError if it does not fit."""
-    sci = Sci1(
-        priority=priority,
-        reservation_ms=reservation_ms,
-        riv=pool.riv(subchannel, n_subchannels),
-        mcs=mcs,
-        transmission_format=transmission_format,
-    )
-    _, fmt = pssch_format(pool, sci)
-    bits = np.unpackbits(np.frombuffer(payload, dtype=np.uint8))
-    if bits.size > fmt.tbs:
+    sci, fmt = _sci_and_format(pool, subchannel, n_subchannels, mcs, transmission_format, priority, reservation_ms)
+    if 8 * len(payload) > fmt.tbs:
         raise ValueError(
             f"a {len(payload)}-byte payload does not fit the TBS of {fmt.tbs} bits "
             f"(MCS {mcs}, {n_subchannels} subchannel(s), {fmt.n_prb} PRB)"
         )
-    tb = np.zeros(fmt.tbs, dtype=np.uint8)
-    tb[: bits.size] = bits
+    # Every TBS of 36.213 Table 7.1.7.2.1-1 is a whole number of bytes: pad the bytes, then unpack.
+    tb = np.unpackbits(np.frombuffer(payload.ljust(fmt.tbs // 8, b"\0"), dtype=np.uint8))
     return SidelinkTransmission(sci, subchannel, tb, pscch_cyclic_shift)
+
+
+@lru_cache(maxsize=4096)
+def _sci_and_format(pool: SubchannelConfig, subchannel: int, n_subchannels: int, mcs: int, transmission_format: int,
+                    priority: int, reservation_ms: int) -> tuple[Sci1, pssch.PsschFormat]:
+    """The SCI and PSSCH format of an allocation (cached: a vehicle repeats its allocation for seconds)."""
+    sci = Sci1(priority=priority, reservation_ms=reservation_ms, riv=pool.riv(subchannel, n_subchannels), mcs=mcs,
+               transmission_format=transmission_format)
+    return sci, pssch_format(pool, sci)[1]
 
 
 class SidelinkTransmitter:
