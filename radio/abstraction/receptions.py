@@ -137,7 +137,7 @@ class SubframeAbstraction:
                               every_bin, every_bin)
         heard = np.ones((1, 1), bool)
         _flat_blers(heard, np.ones((1, 1)), np.ones((1, 1)), np.zeros((2, 0)), 0.0, self._pscch_levels,
-                    self._pscch_levels[None, :])
+                    self._pscch_levels[None, :], np.ones(1))
         _by_receiver_and_subchannel(np.zeros(1, np.int64), np.zeros(1, np.int64), np.ones(1), 1)
 
     def _layout(self, tx: SidelinkTransmission) -> "Layout":
@@ -324,10 +324,9 @@ class SubframeAbstraction:
             penalties = np.stack([self._cfo_penalty("pscch", offset, eff), self._cfo_penalty("pssch", offset, eff_db)])
         # Each link heard draws for its SCI, each SCI decoded for its PSSCH (numpy's Generator: passing it
         # into a compiled function costs ~0.1 ms of typing per call).
-        links, sci_bler, data_bler = _flat_blers(heard, pscch_lin, pssch_lin, penalties, PSCCH_BOOST_DB,
-                                                 self._pscch_levels, np.stack([layout.levels for layout in layouts]))
-        sci = self._rng.random(sci_bler.size) >= sci_bler
-        links, data_bler = links[sci], data_bler[sci]
+        links, data_bler = _flat_blers(heard, pscch_lin, pssch_lin, penalties, PSCCH_BOOST_DB, self._pscch_levels,
+                                       np.stack([layout.levels for layout in layouts]),
+                                       self._rng.random(self.last_active_links))
         crc_ok = self._rng.random(data_bler.size) >= data_bler
         t, rows = links[:, 0], links[:, 1]
         outcome.s_rssi_mw = s_rssi
@@ -374,31 +373,40 @@ class SubframeAbstraction:
 
 
 @njit(cache=True, nogil=True)
-def _flat_blers(heard, pscch_lin, pssch_lin, penalties, pscch_boost_db, pscch_levels, pssch_levels):
-    """The links heard ((T, R), row-major order: (transmission, receiver column) pairs), and for each
-    its PSCCH's BLER from the PSCCH table at its effective SINR (on the PSSCH-RE axis: the boost
-    undone) and its PSSCH's (given the SCI) from its transmission's table; CFO penalties (2, links
-    heard) in dB, or (2, 0) for none."""
+def _flat_blers(heard, pscch_lin, pssch_lin, penalties, pscch_boost_db, pscch_levels, pssch_levels, u_sci):
+    """The links heard ((T, R), row-major order: (transmission, receiver column) pairs) whose SCI was
+    decoded, the n-th link heard's PSCCH decoding if u_sci[n] >= its BLER (from the PSCCH table at its
+    effective SINR, on the PSSCH-RE axis: the boost undone), and for each of those its PSSCH's BLER
+    from its transmission's table; CFO penalties (2, links heard) in dB, or (2, 0) for none."""
     n_tx, n_rx = heard.shape
-    links = np.empty((heard.sum(), 2), np.int64)
-    sci = np.empty(links.shape[0])
-    data = np.empty(links.shape[0])
+    links = np.empty((u_sci.size, 2), np.int64)
+    data = np.empty(u_sci.size)
     penalised = penalties.shape[1] > 0
-    sci_range = _linear_range(pscch_levels, pscch_boost_db)
-    n = 0
+    # Without penalties, outside a table's range (most links of a dense road are far below it or far
+    # above) the BLER (1 or 0) is decided on the linear SINR, with no logarithm: _linear_range.
+    sci_lo, sci_hi = _linear_range(pscch_levels, pscch_boost_db)
+    n = kept = 0
     for t in range(n_tx):
-        data_range = _linear_range(pssch_levels[t], 0.0)
+        data_levels = pssch_levels[t]
+        data_lo, data_hi = _linear_range(data_levels, 0.0)
         for r in range(n_rx):
-            if heard[t, r]:
-                links[n, 0], links[n, 1] = t, r
+            if not heard[t, r]:
+                continue
+            x, x_data = pscch_lin[t, r], pssch_lin[t, r]
+            if penalised:
+                sci = bler_at(pscch_levels, 10.0 * np.log10(x) - pscch_boost_db - penalties[0, n])
+            else:
+                sci = 1.0 if x < sci_lo else 0.0 if x > sci_hi else bler_at(pscch_levels, 10.0 * np.log10(x) - pscch_boost_db)
+            if u_sci[n] >= sci:
+                links[kept, 0], links[kept, 1] = t, r
                 if penalised:
-                    sci[n] = bler_at(pscch_levels, 10.0 * np.log10(pscch_lin[t, r]) - pscch_boost_db - penalties[0, n])
-                    data[n] = bler_at(pssch_levels[t], 10.0 * np.log10(pssch_lin[t, r]) - penalties[1, n])
+                    data[kept] = bler_at(data_levels, 10.0 * np.log10(x_data) - penalties[1, n])
                 else:
-                    sci[n] = _bler_of_linear(pscch_levels, pscch_lin[t, r], pscch_boost_db, sci_range)
-                    data[n] = _bler_of_linear(pssch_levels[t], pssch_lin[t, r], 0.0, data_range)
-                n += 1
-    return links, sci, data
+                    data[kept] = (1.0 if x_data < data_lo else 0.0 if x_data > data_hi
+                                  else bler_at(data_levels, 10.0 * np.log10(x_data)))
+                kept += 1
+            n += 1
+    return links[:kept], data[:kept]
 
 
 # Outside this relative margin of a table's first and last level a linear SINR's BLER (1 or 0) is
@@ -414,17 +422,6 @@ def _linear_range(levels, offset_db):
         return np.inf, np.inf
     return (10.0 ** ((levels[0] + offset_db) / 10.0) * (1.0 - _LEVEL_MARGIN),
             10.0 ** ((levels[-1] + offset_db) / 10.0) * (1.0 + _LEVEL_MARGIN))
-
-
-@njit(cache=True, nogil=True)
-def _bler_of_linear(levels, x, offset_db, linear_range):
-    """bler_at(levels, 10 log10 x - offset_db), the logarithm taken only within the table's range
-    (most links of a dense road are far below it or far above)."""
-    if x < linear_range[0]:
-        return 1.0
-    if x > linear_range[1]:
-        return 0.0
-    return bler_at(levels, 10.0 * np.log10(x) - offset_db)
 
 
 @njit(cache=True, nogil=True)

@@ -241,7 +241,31 @@ def bler_at(levels, x):
         return 1.0
     if x > levels[-1]:
         return 0.0
-    return 10.0 ** np.interp(x, levels, LOG_BLER_LEVELS)
+    return 10.0 ** _interp_within(x, levels, LOG_BLER_LEVELS)
+
+
+@njit(cache=True, nogil=True)
+def _interp_within(x, xp, fp):
+    """np.interp(x, xp, fp) for xp[0] < x <= xp[-1], to the bit (numpy's formula and its NaN-slope
+    fallback), by a plain binary search: numba's np.interp allocates per call, and the dense road
+    looks up ~10^6 SINRs a second."""
+    if x == xp[-1]:
+        return fp[-1]
+    # The last lo with xp[lo] <= x, halving a window without branches (conditional moves: a branch
+    # mispredicted at each of the ~10 steps would cost more than the rest of the lookup).
+    lo, n = 0, xp.size
+    while n > 1:
+        half = n >> 1
+        lo = lo + half if xp[lo + half] <= x else lo
+        n -= half
+    hi = lo + 1
+    slope = (fp[hi] - fp[lo]) / (xp[hi] - xp[lo])
+    y = slope * (x - xp[lo]) + fp[lo]
+    if np.isnan(y):
+        y = slope * (x - xp[hi]) + fp[hi]
+        if np.isnan(y) and fp[lo] == fp[hi]:
+            y = fp[lo]
+    return y
 
 
 @njit(cache=True, nogil=True)

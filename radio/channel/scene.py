@@ -72,10 +72,11 @@ def link_distance(ax, ay, az, bx, by, bz, wrap_x_m):
 def _distances(positions, tx, rx, wrap_x_m):
     out = np.empty((tx.size, rx.size))
     for t in range(tx.size):
-        a = positions[tx[t]]
+        a = tx[t]
         for r in range(rx.size):
-            b = positions[rx[r]]
-            out[t, r] = link_distance(a[0], a[1], a[2], b[0], b[1], b[2], wrap_x_m)
+            b = rx[r]  # element by element: a row view per link would cost an allocation
+            out[t, r] = link_distance(positions[a, 0], positions[a, 1], positions[a, 2], positions[b, 0],
+                                      positions[b, 1], positions[b, 2], wrap_x_m)
     return out
 
 

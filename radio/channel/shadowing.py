@@ -79,33 +79,33 @@ _RECORD = 8
 
 @njit(cache=True)
 def _advance(pos, i, j, seed_key, state, by_link_distance, inv_dcorr):
-    """Link {i, j} (i < j) advanced to the current positions; its new value (units of sigma)."""
-    link = state[i, j]
+    """Link {i, j} (i < j) advanced to the current positions; its new value (units of sigma). Indexes
+    state[i, j, ...] element by element: a view of the record would cost an allocation per link."""
     key = _splitmix64(((np.uint64(i) << np.uint64(32)) | np.uint64(j)) ^ seed_key)
-    noise = _normal(key, np.uint64(link[_COUNT]))
+    noise = _normal(key, np.uint64(state[i, j, _COUNT]))
     if by_link_distance:
         d2 = 0.0
         for c in range(3):
             d2 += (pos[i, c] - pos[j, c]) ** 2
         dist = math.sqrt(d2)
-        step = abs(dist - link[_A])
-        link[_A] = dist
+        step = abs(dist - state[i, j, _A])
+        state[i, j, _A] = dist
     else:
         da = 0.0
         db = 0.0
         for c in range(3):
-            da += (pos[i, c] - link[_A + c]) ** 2
-            db += (pos[j, c] - link[_B + c]) ** 2
-            link[_A + c] = pos[i, c]
-            link[_B + c] = pos[j, c]
+            da += (pos[i, c] - state[i, j, _A + c]) ** 2
+            db += (pos[j, c] - state[i, j, _B + c]) ** 2
+            state[i, j, _A + c] = pos[i, c]
+            state[i, j, _B + c] = pos[j, c]
         step = math.sqrt(da) + math.sqrt(db)
-    if link[_COUNT] > 0:
+    if state[i, j, _COUNT] > 0:
         rho = math.exp(-step * inv_dcorr)
-        link[_Z] = rho * link[_Z] + math.sqrt(1.0 - rho * rho) * noise
+        state[i, j, _Z] = rho * state[i, j, _Z] + math.sqrt(1.0 - rho * rho) * noise
     else:
-        link[_Z] = noise
-    link[_COUNT] += 1.0
-    return link[_Z]
+        state[i, j, _Z] = noise
+    state[i, j, _COUNT] += 1.0
+    return state[i, j, _Z]
 
 
 @njit(cache=True)

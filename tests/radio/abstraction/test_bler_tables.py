@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from radio.abstraction import MissingTableError, pscch_bler, pssch_bler
-from radio.abstraction.tables import (TABLE_DIR, BlerTable, TableSet, bler_from_levels, default_tables, read_table,
-                                      write_table)
+from radio.abstraction.tables import (LOG_BLER_LEVELS, TABLE_DIR, BlerTable, TableSet, bler_from_levels, default_tables,
+                                      read_table, write_table)
 from radio.abstraction.validation import snr_at_bler
 from tests.conftest import hil
 
@@ -55,6 +55,18 @@ def test_bler_is_one_below_and_zero_far_above_and_monotone():
         assert np.all(np.diff(b) <= 0)
     b = pscch_bler(x)
     assert b[0] == 1.0 and b[-1] == 0.0 and np.all(np.diff(b) <= 0)
+
+
+def test_lookup_is_numpy_interp_to_the_bit_on_every_shipped_curve():
+    # bler_at's own binary search stands for np.interp (numba's allocates per call): numpy's result,
+    # bit for bit, at random SINRs, at every level and just below each.
+    tables, rng = default_tables(), np.random.default_rng(5)
+    curves = [tables.pscch_levels()] + [tables.pssch_levels(m, p, f) for m, f in HOLDOUT_FORMATS + [(0, 0), (5, 0)]
+                                        for p in (4, 18, 48)]
+    for levels in curves:
+        x = np.concatenate([rng.uniform(levels[0], levels[-1], 3000), levels[1:], np.nextafter(levels[1:], -np.inf)])
+        x = x[(x > levels[0]) & (x <= levels[-1])]
+        assert np.array_equal(bler_from_levels(levels, x), 10.0 ** np.interp(x, levels, LOG_BLER_LEVELS))
 
 
 def test_vectorised_lookup_equals_one_call_per_reception():
