@@ -76,6 +76,7 @@ class Layout(NamedTuple):
     leak: np.ndarray | None  # in-band emission's share per RE per bin (0 in the allocation); None: off
     levels: np.ndarray  # the PSSCH table's SNR at each BLER level (radio.abstraction.tables)
     spans: tuple  # (PSCCH first bin, end, PSSCH first bin, end)
+    row: int  # its row in the abstraction's layout table (SubframeAbstraction._table)
 
 
 class SubframeAbstraction:
@@ -113,10 +114,15 @@ class SubframeAbstraction:
         self._subchannel_bins = [np.arange(lo, hi) for lo, hi in self._subchannel_spans.tolist()]
         self.last_active_links = 0
         self._layouts: dict = {}
+        # Every layout made so far as rows of arrays, for the flat path's kernels to index by row
+        # (stacking a subframe's layouts would cost more than the kernels): its share per bin (in-band
+        # emission's leakage included), spans and PSSCH table levels.
+        self._table: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._doppler_noise: dict = {}
         self._leakage_blocks: dict = {}
         self._steering: dict = {}
         self._quiet: SubframeOutcome | None = None  # the outcome of a subframe nobody transmits in
+        self._floor_rows: dict = {}
         # Per node, its oscillator's offset in Hz at the carrier (radio.channel.link.cfo_hz of a link is
         # the difference); None when the scene has no CFO.
         ppm = np.array(scene.spec.cfo_ppm, float) if scene.spec.cfo_ppm else np.zeros(len(scene.ids))
@@ -130,25 +136,35 @@ class SubframeAbstraction:
         """Load the compiled kernels now (the scene's too), not in the first subframes of a run: one
         transmission heard by one receiver through the flat path's kernels."""
         self.scene.prepare()
-        power, share = np.full((1, 1), 1e-12), np.zeros((1, self.n_bins))
+        power, share, row = np.full((1, 1), 1e-12), np.zeros((1, self.n_bins)), np.zeros(1, np.int64)
         spans = np.array([[0, 1, 1, 2]])
         for every_bin in (False, True):
-            _flat_on_segments(power, share, self.noise_re_mw, spans, self._subchannel_spans, self.bin_subcarriers,
+            _flat_on_segments(power, share, spans, row, self.noise_re_mw, self._subchannel_spans, self.bin_subcarriers,
                               every_bin, every_bin)
         heard = np.ones((1, 1), bool)
         _flat_blers(heard, np.ones((1, 1)), np.ones((1, 1)), np.zeros((2, 0)), 0.0, self._pscch_levels,
-                    self._pscch_levels[None, :], np.ones(1))
+                    self._pscch_levels[None, :], row, np.ones(1))
         _by_receiver_and_subchannel(np.zeros(1, np.int64), np.zeros(1, np.int64), np.ones(1), 1)
+
+    def _noise_floor_rows(self, n: int) -> np.ndarray:
+        """The S-RSSI of n receivers that hear nobody, (n, subchannels), read-only (cached: one per n)."""
+        rows = self._floor_rows.get(n)
+        if rows is None:
+            rows = self._floor_rows[n] = np.broadcast_to(self._noise_floor.s_rssi, (n, self.pool.n_subchannels))
+        return rows
 
     def _layout(self, tx: SidelinkTransmission) -> "Layout":
         """A transmission's Layout; cached, since a vehicle sends the same allocation for seconds."""
         key = (tx.subchannel, tx.sci.riv, tx.sci.mcs, tx.sci.transmission_format)
         layout = self._layouts.get(key)
         if layout is None:
-            layout = self._layouts[key] = self._make_layout(tx)
+            layout = self._layouts[key] = self._make_layout(tx, len(self._layouts))
+            rows = self._layouts.values()
+            self._table = (np.stack([r.share if r.leak is None else r.share + r.leak for r in rows]),
+                           np.array([r.spans for r in rows], np.int64), np.stack([r.levels for r in rows]))
         return layout
 
-    def _make_layout(self, tx: SidelinkTransmission):
+    def _make_layout(self, tx: SidelinkTransmission, row: int):
         n_subchannels, fmt = pssch_format(self.pool, tx.sci)
         per_rb = SUBCARRIERS_PER_RB // self.bin_subcarriers
         pscch_first = self.pool.pscch_first_prb(tx.subchannel) * per_rb
@@ -170,7 +186,7 @@ class SubframeAbstraction:
                                             EVM_LIMIT[fmt.modulation_order]), per_rb) / (n_rb * SUBCARRIERS_PER_RB)
         levels = default_tables().pssch_levels(tx.sci.mcs, fmt.n_prb, tx.sci.transmission_format)
         spans = (pscch_bins[0], pscch_bins[-1] + 1, pssch_bins[0], pssch_bins[-1] + 1)
-        return Layout(share, pscch_bins, pssch_bins, n_subchannels, fmt, leak, levels, spans)
+        return Layout(share, pscch_bins, pssch_bins, n_subchannels, fmt, leak, levels, spans, row)
 
     def _gains(self, i: int, j: int, subframe: int, bins: np.ndarray) -> tuple[np.ndarray, float]:
         """|H|^2 of link i -> j per (data symbol, frequency bin of `bins`), from its FadingChannel (the
@@ -247,9 +263,9 @@ class SubframeAbstraction:
         heard = scene.heard(budget.power_mw)  # (T, R)
         self.last_active_links = int(heard.sum())
         layouts = [self._layout(t[1]) for t in on_air]
-        share = np.stack([layout.share for layout in layouts])  # (T, bins) power per RE over the transmit power
         if not self.fading:
-            return self._flat(outcome, on_air, layouts, budget.power_mw * heard, share, heard)
+            return self._flat(outcome, on_air, layouts, budget.power_mw * heard, heard)
+        share = np.stack([layout.share for layout in layouts])  # (T, bins) power per RE over the transmit power
         # Fading: per (data symbol, subcarrier), on the subcarriers someone transmits on (elsewhere there
         # is only noise), received power per RE (T, R, symbols, used).
         used = np.flatnonzero(share.any(axis=0))
@@ -309,11 +325,12 @@ class SubframeAbstraction:
         mean_total[:, used] = total.mean(axis=1)
         return self._finish(outcome, on_air, layouts, heard, mean_total, found)
 
-    def _flat(self, outcome, on_air, layouts, power_mw, share, heard):
+    def _flat(self, outcome, on_air, layouts, power_mw, heard):
         """`receptions` without fading: the SINRs, RSRPs and S-RSSIs in one compiled pass (_flat_subframe);
         one SINR per RB for the subframe, so the effective SINR is the SC-FDMA one (MIESM over one
         symbol is the identity)."""
-        pscch_lin, pssch_lin, rsrp, s_rssi = self._flat_powers(power_mw, share, layouts)
+        rows = np.array([layout.row for layout in layouts], np.int64)
+        pscch_lin, pssch_lin, rsrp, s_rssi = self._flat_powers(power_mw, rows, layouts[0].leak is not None)
         penalties = np.zeros((2, 0))
         if self._oscillator_hz is not None:  # what the links' CFO costs, per link heard (no fading Doppler)
             t, rows = np.nonzero(heard)
@@ -325,24 +342,21 @@ class SubframeAbstraction:
         # Each link heard draws for its SCI, each SCI decoded for its PSSCH (numpy's Generator: passing it
         # into a compiled function costs ~0.1 ms of typing per call).
         links, data_bler = _flat_blers(heard, pscch_lin, pssch_lin, penalties, PSCCH_BOOST_DB, self._pscch_levels,
-                                       np.stack([layout.levels for layout in layouts]),
-                                       self._rng.random(self.last_active_links))
+                                       self._table[2], rows, self._rng.random(self.last_active_links))
         crc_ok = self._rng.random(data_bler.size) >= data_bler
         t, rows = links[:, 0], links[:, 1]
         outcome.s_rssi_mw = s_rssi
         found = [(rows, t, crc_ok, rsrp[t, rows])] if t.size else []
         return self._finish(outcome, on_air, layouts, heard, None, found)
 
-    def _flat_powers(self, power_mw, share, layouts, segments: bool = True):
+    def _flat_powers(self, power_mw, rows, leaking: bool, segments: bool = True):
         """_flat_subframe's (PSCCH SINR, PSSCH SINR, PSSCH-RSRP) (T, R) and S-RSSI (R, subchannels)
-        of received powers (T, R) and power shares (T, bins). Without fading every power is constant
-        between the edges of the allocations and subchannels, so the kernel works on those segments of
-        RBs (segments=False: on every RB)."""
-        spans = np.array([layout.spans for layout in layouts], np.int64)
-        leaking = layouts[0].leak is not None  # in-band emission: every transmission reaches every bin
-        if leaking:
-            share = share + np.stack([layout.leak for layout in layouts])
-        return _flat_on_segments(power_mw, share, self.noise_re_mw, spans, self._subchannel_spans,
+        of received powers (T, R) of the layouts in these table rows. Without fading every power is
+        constant between the edges of the allocations and subchannels, so the kernel works on those
+        segments of RBs (segments=False: on every RB); leaking (in-band emission): every transmission
+        reaches every bin."""
+        share, spans, _ = self._table
+        return _flat_on_segments(power_mw, share, spans, rows, self.noise_re_mw, self._subchannel_spans,
                                  self.bin_subcarriers, not segments or leaking, leaking)
 
     def _leakage(self, layouts, power_mw):
@@ -373,11 +387,12 @@ class SubframeAbstraction:
 
 
 @njit(cache=True, nogil=True)
-def _flat_blers(heard, pscch_lin, pssch_lin, penalties, pscch_boost_db, pscch_levels, pssch_levels, u_sci):
+def _flat_blers(heard, pscch_lin, pssch_lin, penalties, pscch_boost_db, pscch_levels, pssch_levels, rows, u_sci):
     """The links heard ((T, R), row-major order: (transmission, receiver column) pairs) whose SCI was
     decoded, the n-th link heard's PSCCH decoding if u_sci[n] >= its BLER (from the PSCCH table at its
     effective SINR, on the PSSCH-RE axis: the boost undone), and for each of those its PSSCH's BLER
-    from its transmission's table; CFO penalties (2, links heard) in dB, or (2, 0) for none."""
+    from its transmission's table, pssch_levels[rows[t]]; CFO penalties (2, links heard) in dB, or
+    (2, 0) for none."""
     n_tx, n_rx = heard.shape
     links = np.empty((u_sci.size, 2), np.int64)
     data = np.empty(u_sci.size)
@@ -387,7 +402,7 @@ def _flat_blers(heard, pscch_lin, pssch_lin, penalties, pscch_boost_db, pscch_le
     sci_lo, sci_hi = _linear_range(pscch_levels, pscch_boost_db)
     n = kept = 0
     for t in range(n_tx):
-        data_levels = pssch_levels[t]
+        data_levels = pssch_levels[rows[t]]
         data_lo, data_hi = _linear_range(data_levels, 0.0)
         for r in range(n_rx):
             if not heard[t, r]:
@@ -458,11 +473,16 @@ def _by_receiver_and_subchannel(rx, sub, rsrp, n_rx):
 
 
 @njit(cache=True, nogil=True)
-def _flat_on_segments(power_mw, share, noise_re, spans, subchannel_spans, bin_subcarriers, every_bin, leaking):
+def _flat_on_segments(power_mw, table_share, table_spans, rows, noise_re, subchannel_spans, bin_subcarriers,
+                      every_bin, leaking):
     """_flat_subframe on the segments of bins between the edges of the allocations (spans) and of the
-    subchannels, every power being constant within one (every_bin: one segment per bin); a
-    transmission reaches its own bins, or every bin when it is leaking (in-band emission)."""
-    n_bins = share.shape[1]
+    subchannels, every power being constant within one (every_bin: one segment per bin); transmission t
+    has the share and spans of layout table row rows[t], and reaches its own bins, or every bin when it
+    is leaking (in-band emission)."""
+    n_bins = table_share.shape[1]
+    spans = np.empty((rows.size, 4), np.int64)
+    for t in range(rows.size):
+        spans[t] = table_spans[rows[t]]
     reach = np.empty((spans.shape[0], 2), np.int64)
     for t in range(spans.shape[0]):
         reach[t, 0] = 0 if leaking else min(spans[t, 0], spans[t, 2])
@@ -481,10 +501,10 @@ def _flat_on_segments(power_mw, share, noise_re, spans, subchannel_spans, bin_su
     segment = np.zeros(n_bins + 1, np.int64)  # at an edge bin: the segment starting there
     segment[edges] = np.arange(edges.size)
     width = np.diff(edges).astype(np.float64)
-    seg_share = np.empty((share.shape[0], width.size))
-    for t in range(share.shape[0]):
+    seg_share = np.empty((rows.size, width.size))
+    for t in range(rows.size):
         for i in range(width.size):
-            seg_share[t, i] = share[t, edges[i]]
+            seg_share[t, i] = table_share[rows[t], edges[i]]
     seg_spans = np.empty_like(spans)
     for t in range(spans.shape[0]):
         for c in range(spans.shape[1]):
@@ -560,7 +580,7 @@ class SubframeOutcome:
         self.receivers = receivers
         n = receivers.size
         self.idle = np.ones(n, bool)
-        self.s_rssi_mw = np.broadcast_to(abstraction._noise_floor.s_rssi, (n, abstraction.pool.n_subchannels))
+        self.s_rssi_mw = abstraction._noise_floor_rows(n)  # until the subframe's receptions replace it
         self.rx = self.tx = np.zeros(0, np.int64)
         self.crc_ok = np.zeros(0, bool)
         self.rsrp_mw = np.zeros(0)

@@ -160,6 +160,16 @@ def _b1_los_kernel(d, near_fc, far_htx, far_hrx, far_fc, d_bp):
     return out
 
 
+def _b1_los_checked(fc_hz, h_m):
+    """WINNER+ B1 LOS at fc_hz with h_m at both ends, as a function of float64 distance arrays already
+    checked (finite, >= 0): the constants worked out once, for a scene's every subframe."""
+    f = _fc_ghz(fc_hz)
+    h = _effective_height(h_m, ENVIRONMENT_HEIGHT_M, "antenna_height_m")
+    d_bp = 4.0 * h * h * f * 1e9 / SPEED_OF_LIGHT_MPS
+    near_fc, far_h, far_fc = 20.0 * math.log10(f), 17.3 * math.log10(h), 2.7 * math.log10(f)
+    return lambda d: _b1_los_kernel(d.ravel(), near_fc, far_h, far_h, far_fc, d_bp).reshape(d.shape)
+
+
 def winner_b1_los_db(
     d_m, fc_hz, h_tx_m: float = VEHICLE_ANTENNA_HEIGHT_M, h_rx_m: float = VEHICLE_ANTENNA_HEIGHT_M,
     environment_height_m: float = ENVIRONMENT_HEIGHT_M,
@@ -246,6 +256,7 @@ class PathLossModel:
     needs_geometry: bool = False
     _distance_fn: Callable | None = field(default=None, repr=False, compare=False)
     _legs_fn: Callable | None = field(default=None, repr=False, compare=False)
+    _checked_fn: Callable | None = field(default=None, repr=False, compare=False)  # (fc_hz, h_m) -> loss of checked d
 
     def loss_db(self, d_m, fc_hz):
         """Path loss in dB at 3-D distances d_m (m) and carrier fc_hz (Hz); vectorised over d_m."""
@@ -255,6 +266,13 @@ class PathLossModel:
                 "use loss_between_db(pos_a, pos_b, fc_hz)"
             )
         return self._distance_fn(d_m, fc_hz, self.antenna_height_m)
+
+    def loss_of_checked_distances(self, fc_hz) -> Callable:
+        """`loss_db(., fc_hz)` for float64 distance arrays the caller has checked (finite, >= 0), with
+        the model's constants worked out once: a scene evaluates it every subframe."""
+        if self._checked_fn is not None:
+            return self._checked_fn(fc_hz, self.antenna_height_m)
+        return lambda d: np.asarray(self.loss_db(d, fc_hz))
 
     def loss_between_db(self, pos_a, pos_b, fc_hz):
         """Path loss in dB between positions pos_a and pos_b (broadcastable, (..., 2|3) metres)."""
@@ -268,10 +286,10 @@ class PathLossModel:
         return self.loss_db(np.sqrt(np.sum(delta * delta, axis=-1)), fc_hz)
 
 
-def _model(name, source, los, std, dcorr, distance_fn=None, legs_fn=None) -> PathLossModel:
+def _model(name, source, los, std, dcorr, distance_fn=None, legs_fn=None, checked_fn=None) -> PathLossModel:
     return PathLossModel(
         name=name, source=source, los=los, shadowing_std_db=std, decorrelation_m=dcorr,
-        needs_geometry=distance_fn is None, _distance_fn=distance_fn, _legs_fn=legs_fn,
+        needs_geometry=distance_fn is None, _distance_fn=distance_fn, _legs_fn=legs_fn, _checked_fn=checked_fn,
     )
 
 
@@ -281,9 +299,9 @@ PATH_LOSS_MODELS: dict[str, PathLossModel] = {
         _model("free_space", "Friis free space, no shadowing", True, 0.0, 25.0,
                lambda d, f, h: free_space_db(d, f)),
         _model("tr36885_highway", "TR 36.885 Table A.1.4-1 freeway: WINNER+ B1 LOS in all cases", True, 3.0, 25.0,
-               lambda d, f, h: winner_b1_los_db(d, f, h, h)),
+               lambda d, f, h: winner_b1_los_db(d, f, h, h), checked_fn=_b1_los_checked),
         _model("winner_b1_los", "TR 36.885 Table A.1.4-1 urban LOS: WINNER+ B1 LOS", True, 3.0, 10.0,
-               lambda d, f, h: winner_b1_los_db(d, f, h, h)),
+               lambda d, f, h: winner_b1_los_db(d, f, h, h), checked_fn=_b1_los_checked),
         _model("winner_b1_nlos", "TR 36.885 Table A.1.4-1 urban NLOS: WINNER+ B1 Manhattan grid", False, 4.0, 10.0,
                None, lambda d1, d2, f, h: winner_b1_nlos_db(d1, d2, f, h, h)),
         _model("tr37885_highway", "TR 37.885 Table 6.2.1-1 highway LOS", True, 3.0, 25.0,

@@ -166,6 +166,7 @@ class ChannelScene:
         self.noise_mw = float(dbm_to_mw(self.noise_power_dbm))
         self._skip_mw = self.noise_mw * 10.0 ** (-SKIP_BELOW_NOISE_DB / 10.0)
         self.path_loss = get_path_loss_model(spec.path_loss)
+        self._loss_of = None if self.path_loss.needs_geometry else self.path_loss.loss_of_checked_distances(self.carrier_hz)
         self.shadowing = (
             ShadowingField(self.path_loss.shadowing_std_db, self.path_loss.decorrelation_m, spec.seed)
             if spec.shadowing and self.path_loss.shadowing_std_db > 0 else None
@@ -217,7 +218,7 @@ class ChannelScene:
                 at_tx = at_rx - separation(at_tx, at_rx, self.spec.wrap_x_m)
             loss_db = np.asarray(self.path_loss.loss_between_db(at_tx, at_rx, self.carrier_hz))
         else:
-            loss_db = np.asarray(self.path_loss.loss_db(distance, self.carrier_hz))
+            loss_db = self._loss_of(distance)  # distances of checked positions: finite, >= 0
         if self.shadowing is not None:
             loss_db = loss_db + self.shadowing.update_between(positions, tx, rx)
         power_mw = dbm_to_mw(np.asarray(tx_power_dbm, float)[:, None] - loss_db)
@@ -273,7 +274,7 @@ class ChannelScene:
         _distances(two, np.array([0]), np.array([1]), 1.0)
         self.heard(np.ones((1, 1)))
         if not self.path_loss.needs_geometry:
-            self.path_loss.loss_db(np.ones((1, 1)), self.carrier_hz)
+            self._loss_of(np.ones((1, 1)))
         if self.shadowing is not None:
             field = ShadowingField(1.0, 10.0, 0)
             field.update(two, np.array([[0, 1]]))

@@ -201,3 +201,11 @@ def test_bad_inputs_raise():
         tr37885_nlos_db(10.0, "x")
     with pytest.raises(ValueError, match="pos_a"):
         get_path_loss_model("winner_b1_los").loss_between_db(np.zeros(4), np.zeros(3), FC)
+
+
+def test_the_scenes_loss_of_checked_distances_is_the_models_loss_to_the_bit():
+    d = np.concatenate([[0.0, 1.0, 2.999, 3.0], np.geomspace(3.0, 6000.0, 500)]).reshape(4, -1)
+    for name, model in PATH_LOSS_MODELS.items():
+        if not model.needs_geometry:
+            for fc in (FC, 2.0e9):
+                assert np.array_equal(model.loss_of_checked_distances(fc)(d), model.loss_db(d, fc)), name

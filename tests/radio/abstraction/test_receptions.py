@@ -22,9 +22,10 @@ def test_flat_kernel_equals_the_effective_sinr_functions():
     rng = np.random.default_rng(2)
     power = 10 ** rng.uniform(-12, -7, (3, 5))
     power[0, 2] = 0.0  # a link not heard
-    pscch, pssch, rsrp, s_rssi = phy._flat_powers(power, share, layouts, segments=False)
+    rows = np.array([layout.row for layout in layouts])
+    pscch, pssch, rsrp, s_rssi = phy._flat_powers(power, rows, False, segments=False)
     # On segments of constant power (as _flat runs it): the same up to rounding.
-    for a, b in zip((pscch, pssch, rsrp, s_rssi), phy._flat_powers(power, share, layouts)):
+    for a, b in zip((pscch, pssch, rsrp, s_rssi), phy._flat_powers(power, rows, False)):
         assert np.allclose(a, b, rtol=1e-12, atol=0)
     own = power[:, :, None] * share[:, None, :]
     full = own.sum(axis=0) + phy.noise_re_mw
