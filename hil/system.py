@@ -43,7 +43,7 @@ from numba import njit
 
 from hil.launcher import RunOutcome, RunSignals, Terminated, write_results
 from hil.scenario import Scenario
-from node.mac import SensingBuffers, record_sensing, through_dbm, warm_up as warm_up_mac
+from node.mac import SensingBuffers, channel_busy_ratios, record_sensing, through_dbm, warm_up as warm_up_mac
 from node.eventlog import LOG_FIELDS, cbr_row, end_row, log_line, reception_rows, tx_row
 from node.stack import CBR_EVERY_MS, STATUS_FIELDS, VehicleStack
 from radio.abstraction.receptions import SubframeAbstraction
@@ -64,7 +64,8 @@ class _Logs:
     Rows come as Python lines (`add`) or as a compiled pass's bytes (`add_rows`, node.eventlog)."""
 
     def __init__(self, run_dir: Path, ids):
-        self.handles = [(run_dir / f"vehicle-{v}.csv").open("wb") for v in ids]
+        # Unbuffered: every flush writes each vehicle's new rows with one system call.
+        self.handles = [(run_dir / f"vehicle-{v}.csv").open("wb", buffering=0) for v in ids]
         header = (",".join(LOG_FIELDS) + "\r\n").encode()
         for handle in self.handles:
             handle.write(header)
@@ -93,13 +94,18 @@ class _Logs:
             by_vehicle, end = _by_vehicle(vehicles, text, lengths, len(self.handles))
             by_vehicle = memoryview(by_vehicle)
             for i in np.flatnonzero(np.diff(end)).tolist():
-                self.handles[i].write(by_vehicle[end[i]:end[i + 1]])
-                self.handles[i].flush()
+                _write_all(self.handles[i], by_vehicle[end[i]:end[i + 1]])
 
     def close(self) -> None:
         self.flush()
         for handle in self.handles:
             handle.close()
+
+
+def _write_all(handle, data: memoryview) -> None:
+    """All of data to an unbuffered file (a raw write may take only part of it)."""
+    while data:
+        data = data[handle.write(data):]
 
 
 @njit(cache=True, nogil=True)
@@ -147,6 +153,7 @@ class SystemLevel:
         self._has_mac = np.zeros(len(self.ids), bool)
         self._has_mac[self.batch_mac] = True
         self._all_batch_mac = self.batch_mac.size == len(self.ids)
+        self._cbr_threshold_mw = np.array([self.stacks[i].mac.cbr_threshold_mw for i in self.batch_mac])
         self._velocities = np.array([v.velocity_mps for v in scenario.vehicles], float)
         self.completed = 0
         self.cost_s = 0.0
@@ -296,8 +303,9 @@ class SystemLevel:
         """What VehicleStack.hear does, for all the batched vehicles of subframe k at once: the CBR row,
         the MAC's sensing, a row per decoded SCI. sent: vehicle index -> its transmission's _SENT_FIELDS."""
         if k % CBR_EVERY_MS == 0 and k:  # over subframes k-100 .. k-1, before k's sensing
-            for i in self.batch_mac.tolist():
-                self.logs.add(i, log_line(cbr_row(k, self.stacks[i].mac.channel_busy_ratio(k))))
+            ratios = channel_busy_ratios(self.buffers, self.batch_mac, k, self._cbr_threshold_mw)
+            for i, cbr in zip(self.batch_mac.tolist(), ratios.tolist()):
+                self.logs.add(i, log_line(cbr_row(k, cbr)))
         receivers, rx, tx, ok, rsrp = outcome.receivers, outcome.rx, outcome.tx, outcome.crc_ok, outcome.rsrp_mw
         if not self._all_batch_mac:  # the decoded SCIs of the batched receivers only
             keep = self._in_batch[receivers][rx]

@@ -224,6 +224,7 @@ def warm_up(config: MacConfig, n_subchannels: int) -> None:
     through_dbm(np.ones((1, n_subchannels)))
     mac.grant(1, 1)  # a selection: 36.213 §14.1.1.6 steps 1-9
     mac.channel_busy_ratio(2)
+    channel_busy_ratios(mac.buffers, [0], 2, [mac.cbr_threshold_mw])
 
 
 def sensing_report(reception) -> tuple[np.ndarray, list[tuple[int, int, int, int, float]]]:
@@ -287,7 +288,7 @@ class SpsMac:
         self._sci_rsv, self._sci_rsrp = buffers.sci_rsv[index], buffers.sci_rsrp[index]
         self._step = config.rri_ms  # P'_rsvp_TX (P_step = 100)
         self._allowed = np.array(config.allowed_reservations_ms, np.int64)
-        self._cbr_threshold_mw = 10.0 ** (config.cbr_threshold_dbm / 10.0)
+        self.cbr_threshold_mw = 10.0 ** (config.cbr_threshold_dbm / 10.0)
         self._next: int | None = None  # next reserved subframe of the configured grant
         self._subchannel = 0
         self._counter = 0
@@ -316,7 +317,7 @@ class SpsMac:
         """CBR at subframe k (36.214 §5.1.30): the share of the pool's subchannels whose S-RSSI exceeded
         cbr_threshold_dbm over the subframes k-100 .. k-1 this vehicle sensed (not its own transmissions,
         which it could not measure); NaN if it sensed none."""
-        return _busy_ratio(self._sensed_k, self._rssi_mw, k, self._cbr_threshold_mw)
+        return _busy_ratio(self._sensed_k, self._rssi_mw, k, self.cbr_threshold_mw)
 
     def monitored(self, k: int) -> bool:
         """Whether subframe k's sensing is held (observed, not ours, still within the window)."""
@@ -605,6 +606,21 @@ def _resource_rows(y0, n_x, candidates):
     for c in range(candidates.size):
         rows[c, 0], rows[c, 1] = y0 + candidates[c] // n_x, candidates[c] % n_x
     return rows
+
+
+def channel_busy_ratios(buffers: SensingBuffers, vehicles, k: int, threshold_mw) -> np.ndarray:
+    """SpsMac.channel_busy_ratio of these vehicles (indices into the buffers' first axis) at once, each
+    with its MAC's cbr threshold (mW): for a caller that senses for many vehicles (the system level)."""
+    return _busy_ratios(buffers.sensed_k, buffers.rssi_mw, np.asarray(vehicles, np.int64), k,
+                        np.asarray(threshold_mw, np.float64))
+
+
+@njit(cache=True)
+def _busy_ratios(sensed_k, rssi_mw, vehicles, k, threshold_mw):
+    out = np.empty(vehicles.size)
+    for i in range(vehicles.size):
+        out[i] = _busy_ratio(sensed_k[vehicles[i]], rssi_mw[vehicles[i]], k, threshold_mw[i])
+    return out
 
 
 @njit(cache=True)

@@ -142,9 +142,10 @@ class SubframeAbstraction:
             _flat_on_segments(power, share, spans, row, self.noise_re_mw, self._subchannel_spans, self.bin_subcarriers,
                               every_bin, every_bin)
         heard = np.ones((1, 1), bool)
-        _flat_blers(heard, np.ones((1, 1)), np.ones((1, 1)), np.zeros((2, 0)), 0.0, self._pscch_levels,
-                    self._pscch_levels[None, :], row, np.ones(1))
-        _by_receiver_and_subchannel(np.zeros(1, np.int64), np.zeros(1, np.int64), np.ones(1), 1)
+        _flat_blers(heard, np.ones((1, 1)), np.ones((1, 1)), np.ones((1, 1)), np.zeros((2, 0)), 0.0,
+                    self._pscch_levels, self._pscch_levels[None, :], row, np.ones(1))
+        zero = np.zeros(1, np.int64)
+        _by_receiver_and_subchannel(zero, zero, np.ones(1, np.bool_), np.ones(1), zero, 1)
 
     def _noise_floor_rows(self, n: int) -> np.ndarray:
         """The S-RSSI of n receivers that hear nobody, (n, subchannels), read-only (cached: one per n)."""
@@ -341,12 +342,12 @@ class SubframeAbstraction:
             penalties = np.stack([self._cfo_penalty("pscch", offset, eff), self._cfo_penalty("pssch", offset, eff_db)])
         # Each link heard draws for its SCI, each SCI decoded for its PSSCH (numpy's Generator: passing it
         # into a compiled function costs ~0.1 ms of typing per call).
-        links, data_bler = _flat_blers(heard, pscch_lin, pssch_lin, penalties, PSCCH_BOOST_DB, self._pscch_levels,
-                                       self._table[2], rows, self._rng.random(self.last_active_links))
+        links, data_bler, rsrp = _flat_blers(heard, pscch_lin, pssch_lin, rsrp, penalties, PSCCH_BOOST_DB,
+                                             self._pscch_levels, self._table[2], rows,
+                                             self._rng.random(self.last_active_links))
         crc_ok = self._rng.random(data_bler.size) >= data_bler
-        t, rows = links[:, 0], links[:, 1]
         outcome.s_rssi_mw = s_rssi
-        found = [(rows, t, crc_ok, rsrp[t, rows])] if t.size else []
+        found = [(links[:, 1], links[:, 0], crc_ok, rsrp)] if data_bler.size else []
         return self._finish(outcome, on_air, layouts, heard, None, found)
 
     def _flat_powers(self, power_mw, rows, leaking: bool, segments: bool = True):
@@ -377,25 +378,26 @@ class SubframeAbstraction:
         outcome.s_rssi_mw[outcome.idle] = self._noise_floor.s_rssi
         if found:
             rx, t, ok, rsrp = (np.concatenate(a) if len(found) > 1 else a[0] for a in zip(*found))
-            sub = np.array([tx.subchannel for _, tx, _ in on_air])[t]
             # Per receiver by subchannel; of two SCIs decoded on one subchannel only the stronger counts,
             # as the IQ receiver decodes one PSCCH per subchannel (the best cyclic shift).
-            kept = _by_receiver_and_subchannel(rx, sub, rsrp, heard.shape[1])
-            outcome.rx, outcome.tx, outcome.crc_ok, outcome.rsrp_mw = rx[kept], t[kept], ok[kept], rsrp[kept]
+            outcome.rx, outcome.tx, outcome.crc_ok, outcome.rsrp_mw = _by_receiver_and_subchannel(
+                rx, t, ok, rsrp, np.array([tx.subchannel for _, tx, _ in on_air], np.int64), heard.shape[1])
         outcome.layouts = layouts
         return outcome
 
 
 @njit(cache=True, nogil=True)
-def _flat_blers(heard, pscch_lin, pssch_lin, penalties, pscch_boost_db, pscch_levels, pssch_levels, rows, u_sci):
+def _flat_blers(heard, pscch_lin, pssch_lin, rsrp, penalties, pscch_boost_db, pscch_levels, pssch_levels, rows,
+                u_sci):
     """The links heard ((T, R), row-major order: (transmission, receiver column) pairs) whose SCI was
     decoded, the n-th link heard's PSCCH decoding if u_sci[n] >= its BLER (from the PSCCH table at its
     effective SINR, on the PSSCH-RE axis: the boost undone), and for each of those its PSSCH's BLER
-    from its transmission's table, pssch_levels[rows[t]]; CFO penalties (2, links heard) in dB, or
-    (2, 0) for none."""
+    from its transmission's table, pssch_levels[rows[t]], and its RSRP; CFO penalties (2, links
+    heard) in dB, or (2, 0) for none."""
     n_tx, n_rx = heard.shape
     links = np.empty((u_sci.size, 2), np.int64)
     data = np.empty(u_sci.size)
+    kept_rsrp = np.empty(u_sci.size)
     penalised = penalties.shape[1] > 0
     # Without penalties, outside a table's range (most links of a dense road are far below it or far
     # above) the BLER (1 or 0) is decided on the linear SINR, with no logarithm: _linear_range.
@@ -414,6 +416,7 @@ def _flat_blers(heard, pscch_lin, pssch_lin, penalties, pscch_boost_db, pscch_le
                 sci = 1.0 if x < sci_lo else 0.0 if x > sci_hi else bler_at(pscch_levels, 10.0 * np.log10(x) - pscch_boost_db)
             if u_sci[n] >= sci:
                 links[kept, 0], links[kept, 1] = t, r
+                kept_rsrp[kept] = rsrp[t, r]
                 if penalised:
                     data[kept] = bler_at(data_levels, 10.0 * np.log10(x_data) - penalties[1, n])
                 else:
@@ -421,7 +424,7 @@ def _flat_blers(heard, pscch_lin, pssch_lin, penalties, pscch_boost_db, pscch_le
                                   else bler_at(data_levels, 10.0 * np.log10(x_data)))
                 kept += 1
             n += 1
-    return links[:kept], data[:kept]
+    return links[:kept], data[:kept], kept_rsrp[:kept]
 
 
 # Outside this relative margin of a table's first and last level a linear SINR's BLER (1 or 0) is
@@ -440,10 +443,14 @@ def _linear_range(levels, offset_db):
 
 
 @njit(cache=True, nogil=True)
-def _by_receiver_and_subchannel(rx, sub, rsrp, n_rx):
-    """Indices of decoded SCIs (receiver column rx, first subchannel sub, RSRP) grouped by receiver, in
-    subchannel order, the strongest of each (receiver, subchannel) only: a counting sort by receiver,
-    then an insertion sort of each receiver's few (at most one per transmission on air)."""
+def _by_receiver_and_subchannel(rx, t, ok, rsrp, subchannel_of_t, n_rx):
+    """The decoded SCIs (receiver column rx, transmission t, CRC passed, RSRP) grouped by receiver, in
+    subchannel order (transmission t's first subchannel), the strongest of each (receiver, subchannel)
+    only: a counting sort by receiver, then an insertion sort of each receiver's few (at most one per
+    transmission on air); the four arrays of those kept."""
+    sub = np.empty(rx.size, np.int64)
+    for n in range(rx.size):
+        sub[n] = subchannel_of_t[t[n]]
     count = np.zeros(n_rx + 1, np.int64)
     for n in range(rx.size):
         count[rx[n] + 1] += 1
@@ -469,7 +476,8 @@ def _by_receiver_and_subchannel(rx, sub, rsrp, n_rx):
             if a == lo or sub[order[a]] != sub[order[a - 1]]:
                 kept[n_kept] = order[a]
                 n_kept += 1
-    return kept[:n_kept]
+    kept = kept[:n_kept]
+    return rx[kept], t[kept], ok[kept], rsrp[kept]
 
 
 @njit(cache=True, nogil=True)

@@ -81,6 +81,16 @@ def _distances(positions, tx, rx, wrap_x_m):
 
 
 @njit(cache=True, nogil=True)
+def _received_mw(tx_power_dbm, loss_db):
+    """dbm_to_mw(tx_power_dbm[:, None] - loss_db), in one pass."""
+    out = np.empty(loss_db.shape)
+    for t in range(loss_db.shape[0]):
+        for r in range(loss_db.shape[1]):
+            out[t, r] = 10.0 ** ((tx_power_dbm[t] - loss_db[t, r]) / 10.0)
+    return out
+
+
+@njit(cache=True, nogil=True)
 def _heard(power_mw, skip_mw):
     """ChannelScene.heard: per column, the rows from the weakest up (ties in row order) are left out
     while their running sum stays <= skip_mw."""
@@ -220,9 +230,8 @@ class ChannelScene:
         else:
             loss_db = self._loss_of(distance)  # distances of checked positions: finite, >= 0
         if self.shadowing is not None:
-            loss_db = loss_db + self.shadowing.update_between(positions, tx, rx)
-        power_mw = dbm_to_mw(np.asarray(tx_power_dbm, float)[:, None] - loss_db)
-        return LinkBudget(tx, rx, distance, loss_db, power_mw)
+            self.shadowing.add_between(positions, tx, rx, loss_db)
+        return LinkBudget(tx, rx, distance, loss_db, _received_mw(np.asarray(tx_power_dbm, np.float64), loss_db))
 
     def heard(self, power_mw: np.ndarray) -> np.ndarray:
         """(T, R) bool of (T, R) received powers: the links each receiver (column) hears. From the weakest
@@ -275,10 +284,11 @@ class ChannelScene:
         self.heard(np.ones((1, 1)))
         if not self.path_loss.needs_geometry:
             self._loss_of(np.ones((1, 1)))
+        _received_mw(np.zeros(1), np.zeros((1, 1)))
         if self.shadowing is not None:
             field = ShadowingField(1.0, 10.0, 0)
             field.update(two, np.array([[0, 1]]))
-            field.update_between(two, np.array([0]), np.array([1]))
+            field.add_between(two, np.array([0]), np.array([1]), np.zeros((1, 1)))
         if self.spec.fading != "none":
             silence = np.zeros(64, np.complex64)
             for name in ("epa", "rayleigh"):

@@ -127,6 +127,17 @@ def _update_grid(pos, tx, rx, seed_key, state, by_link_distance, inv_dcorr, out)
             out[t, r] = _advance(pos, i, j, seed_key, state, by_link_distance, inv_dcorr)
 
 
+@njit(cache=True)
+def _add_grid(pos, tx, rx, seed_key, state, by_link_distance, inv_dcorr, std_db, loss_db):
+    # _update_grid, each link's shadowing in dB (std_db times its value) added to loss_db[t, r].
+    for t in range(tx.size):
+        for r in range(rx.size):
+            i, j = min(tx[t], rx[r]), max(tx[t], rx[r])
+            if i == j:
+                raise ValueError("a node has no link to itself: tx and rx must not share a node")
+            loss_db[t, r] += std_db * _advance(pos, i, j, seed_key, state, by_link_distance, inv_dcorr)
+
+
 def _cache_aligned(shape) -> np.ndarray:
     """Zeros of `shape` (float64, last axis one 64-byte record) starting on a 64-byte boundary."""
     n = int(np.prod(shape))
@@ -255,6 +266,13 @@ class ShadowingField:
         _update_grid(positions, tx, rx, self._seed_key, self._state, self.mode == "link_distance",
                      1.0 / self.decorrelation_m, out)
         return self.std_db * out
+
+    def add_between(self, positions: np.ndarray, tx: np.ndarray, rx: np.ndarray, loss_db: np.ndarray) -> None:
+        """`update_between`, its (T, R) shadowing added into loss_db (float64, C order) in place."""
+        if positions.shape[0] > self._cap:
+            self._alloc(positions.shape[0])
+        _add_grid(positions, tx, rx, self._seed_key, self._state, self.mode == "link_distance",
+                  1.0 / self.decorrelation_m, self.std_db, loss_db)
 
     def matrix_db(self, positions) -> np.ndarray:
         """Update all links of the N nodes in `positions`; symmetric (N, N) shadowing in dB, zero diagonal."""
