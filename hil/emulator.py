@@ -142,6 +142,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hil.lifetime import signal_behind
 from hil.scenario import Scenario, ScenarioError, VehicleConfig, load
 from radio.channel.link import (
     FILTER_SAFE_AMPLITUDE,
@@ -855,8 +856,11 @@ def run_emulator(scenario: Scenario, address: str = DEFAULT_ADDRESS, out_dir: st
     except KeyboardInterrupt:
         code, status, message = EXIT_INTERRUPTED, "interrupted", f"SIGINT at subframe {proc.completed}"
     except Exception as exc:  # a bug or a resource failure: said, written, and the exit code says it
-        traceback.print_exc()
-        code, status, message = EXIT_CRASHED, "crashed", f"{type(exc).__name__} at subframe {proc.completed}: {exc}"
+        if signal_behind(exc, (KeyboardInterrupt,)) is not None:
+            code, status, message = EXIT_INTERRUPTED, "interrupted", f"SIGINT at subframe {proc.completed}"
+        else:
+            traceback.print_exc()
+            code, status, message = EXIT_CRASHED, "crashed", f"{type(exc).__name__} at subframe {proc.completed}: {exc}"
     finally:
         # Results first, handlers back last: a second Ctrl-C while writing must not cut the results off.
         proc.close()

@@ -48,3 +48,17 @@ def die_with_parent(parent: int | None = None) -> bool:
     if _parent_gone(parent):  # died between fork and prctl: the kernel will not tell us any more
         os.kill(os.getpid(), signal.SIGTERM)
     return True
+
+
+def signal_behind(exc: BaseException, kinds: tuple) -> BaseException | None:
+    """The exception of `kinds` (KeyboardInterrupt, hil.launcher.Terminated) that a signal handler raised
+    behind `exc`, if any. A compiled kernel calls back into Python (numba unpickles a returned array's
+    dtype there); a signal handled in that callback reaches the caller as a SystemError caused by the
+    handler's exception, and a stop by signal must not be reported as a crash."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, kinds):
+            return exc
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return None

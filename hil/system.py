@@ -42,8 +42,9 @@ import numpy as np
 from numba import njit
 
 from hil.launcher import RunOutcome, RunSignals, Terminated, write_results
+from hil.lifetime import signal_behind
 from hil.scenario import Scenario
-from node.mac import SensingBuffers, channel_busy_ratios, record_sensing, through_dbm, warm_up as warm_up_mac
+from node.mac import SensingBuffers, channel_busy_ratios, record_sensing, warm_up as warm_up_mac
 from node.eventlog import LOG_FIELDS, cbr_row, end_row, log_line, reception_rows, tx_row
 from node.stack import CBR_EVERY_MS, STATUS_FIELDS, VehicleStack
 from radio.abstraction.receptions import SubframeAbstraction
@@ -252,8 +253,14 @@ class SystemLevel:
         except Terminated:
             code, message = 143, f"terminated (SIGTERM) at subframe {self.completed}"
         except Exception as exc:  # a crash still leaves the results of what was done
-            traceback.print_exc()
-            code, message = 1, f"crashed at subframe {self.completed}: {exc!r}"
+            stop = signal_behind(exc, (KeyboardInterrupt, Terminated))
+            if isinstance(stop, Terminated):
+                code, message = 143, f"terminated (SIGTERM) at subframe {self.completed}"
+            elif stop is not None:
+                code, message = 130, f"interrupted at subframe {self.completed}"
+            else:
+                traceback.print_exc()
+                code, message = 1, f"crashed at subframe {self.completed}: {exc!r}"
         finally:
             if signals is not None:
                 signals.stopping()  # from here a signal no longer cuts the results off
@@ -317,11 +324,11 @@ class SystemLevel:
         fields = np.array([sent[i] for i, _, _ in outcome.on_air], np.int64).reshape(-1, len(_SENT_FIELDS))
         rx_nodes = receivers[rx]
         if self.batch_mac.size:
-            # As sensing_report and SpsMac.observe take it: S-RSSI through dBm, SCIs by their first subchannel.
+            # As sensing_report and SpsMac.observe_mw take it: S-RSSI in mW, SCIs by their first subchannel.
             listening = slice(None) if self._all_batch_mac else self._in_batch[receivers] & self._has_mac[receivers]
             mine = slice(None) if self._all_batch_mac else self._has_mac[rx_nodes]
             t = tx[mine]
-            record_sensing(self.buffers, receivers[listening], k, through_dbm(outcome.s_rssi_mw[listening]),
+            record_sensing(self.buffers, receivers[listening], k, outcome.s_rssi_mw[listening],
                            (rx_nodes[mine], fields[t, 2], fields[t, 4], fields[t, 5], rsrp_dbm[mine]))
         # The rows VehicleStack.hear writes (node.eventlog), all receivers' at once.
         self.logs.add_rows(rx_nodes, *reception_rows(k, tx, ok, rsrp_dbm, *fields[:, :5].T))

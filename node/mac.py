@@ -32,7 +32,7 @@ What it implements, and from where:
   sidelink grant"); its first reserved subframe lies in [n+T1, n+T2], so it always fits.
 
 Units: `observe` takes S-RSSI per subchannel in dBm and PSSCH-RSRP in dBm (the radio's |sample|^2 unit
-is 1 mW: `sensing_report` converts a receiver's SubframeReception). Subframes are integers, 1 ms each.
+is 1 mW: `observe_mw` takes a receiver's S-RSSI as it is, `sensing_report`). Subframes are integers, 1 ms each.
 
 Simplifications:
 - no HARQ blind retransmission (SF_gap = 0): every resource is one single-subframe R_{x,y};
@@ -221,38 +221,21 @@ def warm_up(config: MacConfig, n_subchannels: int) -> None:
     vehicles' turn-taking warm-up, node.process), not to its first selection in the run."""
     mac = SpsMac(config, n_subchannels, rng_seed=0)
     mac.observe(0, np.full(n_subchannels, -100.0), [(0, config.subchannels_per_tx, config.rri_ms, 0, -90.0)])
-    through_dbm(np.ones((1, n_subchannels)))
     mac.grant(1, 1)  # a selection: 36.213 §14.1.1.6 steps 1-9
     mac.channel_busy_ratio(2)
     channel_busy_ratios(mac.buffers, [0], 2, [mac.cbr_threshold_mw])
 
 
 def sensing_report(reception) -> tuple[np.ndarray, list[tuple[int, int, int, int, float]]]:
-    """(S-RSSI per subchannel in dBm, SCIs) of a radio.sidelink.receiver.SubframeReception, whose powers
-    are linear in |sample|^2 = mW; for `SpsMac.observe(k, *sensing_report(reception))`."""
-    s_rssi_dbm = _to_dbm(np.asarray(reception.s_rssi, dtype=np.float64).ravel())
+    """(S-RSSI per subchannel in mW, SCIs with their PSSCH-RSRP in dBm) of a
+    radio.sidelink.receiver.SubframeReception, whose powers are linear in |sample|^2 = mW; for
+    `SpsMac.observe_mw(k, *sensing_report(reception))`."""
     scis = [(d.subchannel, d.n_subchannels, d.sci.reservation_ms, d.sci.priority,
              10 * math.log10(d.pssch_rsrp) if d.pssch_rsrp > 0 else -math.inf) for d in reception.decoded]
-    return s_rssi_dbm, scis
+    return np.asarray(reception.s_rssi, dtype=np.float64).ravel(), scis
 
 
-def through_dbm(s_rssi_mw: np.ndarray) -> np.ndarray:
-    """S-RSSI (mW) as a MAC keeps it from a receiver's report: to dBm (sensing_report) and back
-    (SpsMac.observe), for a caller that senses for many vehicles at once (the system level) and must
-    keep, bit for bit, what each vehicle's own observe would."""
-    x = np.asarray(s_rssi_mw, np.float64)
-    return _to_mw(_to_dbm(x.ravel())).reshape(x.shape)
-
-
-_DB_PER_NEPER = 10.0 / math.log(10.0)  # 10 log10 x = (10 / ln 10) ln x: exp and log, ~3x cheaper than pow and log10
-
-
-@njit(cache=True)
-def _to_dbm(mw):
-    out = np.empty(mw.size)
-    for i in range(mw.size):
-        out[i] = _DB_PER_NEPER * math.log(max(mw[i], 1e-30))
-    return out
+_DB_PER_NEPER = 10.0 / math.log(10.0)  # 10^(x/10) = exp(x / (10 / ln 10)): ~3x cheaper than pow
 
 
 @njit(cache=True)
@@ -304,12 +287,19 @@ class SpsMac:
         s = np.asarray(s_rssi_dbm, dtype=float)
         if s.shape != (self.n_subchannels,):
             raise ValueError(f"s_rssi_dbm must have {self.n_subchannels} entries, got shape {s.shape}")
+        self.observe_mw(k, _to_mw(s), scis)
+
+    def observe_mw(self, k: int, s_rssi_mw, scis: Iterable[tuple[int, int, int, int, float]] = ()) -> None:
+        """`observe` with the S-RSSI in mW, as a receiver measures it (sensing_report)."""
+        s = np.asarray(s_rssi_mw, dtype=np.float64)
+        if s.shape != (self.n_subchannels,):
+            raise ValueError(f"s_rssi_mw must have {self.n_subchannels} entries, got shape {s.shape}")
         scis = list(scis)
         for subchannel, length, _reservation_ms, _priority, _rsrp_dbm in scis:  # one Th for every priority
             if not (0 <= subchannel and length >= 1 and subchannel + length <= self.n_subchannels):
                 raise ValueError(f"SCI allocation {subchannel}+{length} is outside {self.n_subchannels} subchannels")
         columns = tuple(zip(*scis)) if scis else None
-        record_sensing(self.buffers, [self.index], k, _to_mw(s)[None, :],
+        record_sensing(self.buffers, [self.index], k, s[None, :],
                        None if columns is None else ([self.index] * len(scis), columns[0], columns[1], columns[2],
                                                      columns[4]))
 

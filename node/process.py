@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hil.lifetime import signal_behind
 from node.config import NodeConfig
 from node.eventlog import LOG_FIELDS, end_row, tx_row
 from node.mac import warm_up as warm_up_mac
@@ -198,6 +199,10 @@ def run_node(config: NodeConfig, front, out_dir: Path, bridge=None) -> int:
             print(f"vehicle {node_id}: {error}; stopping", file=sys.stderr)
             code = 3
         except KeyboardInterrupt:
+            code = 130
+        except SystemError as error:  # Ctrl-C inside a compiled kernel's call back into Python
+            if signal_behind(error, (KeyboardInterrupt,)) is None:
+                raise
             code = 130
         finally:
             if bridge is not None:

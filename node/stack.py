@@ -170,7 +170,7 @@ class VehicleStack:
         if reception is None:
             return rows
         if self.mac is not None:
-            self.mac.observe(subframe, *sensing_report(reception))
+            self.mac.observe_mw(subframe, *sensing_report(reception))
         if self.app is not None:
             self.deliver(subframe if deliver_k is None else deliver_k, reception)
         for d in reception.decoded:

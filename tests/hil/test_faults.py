@@ -277,3 +277,25 @@ def test_hil_run_refuses_more_processes_than_the_machine_can_hold(tmp_path, monk
     assert "40 vehicles make 41 processes" in err and "--yes" in err
     assert not (tmp_path / "run").exists()  # nothing was started
     assert launcher.memory_shortfall(load(two_vehicles(tmp_path))) is None
+
+
+def test_a_signal_inside_a_kernels_call_back_is_a_stop_not_a_crash():
+    # numba boxes a kernel's returned arrays through a Python call back; a signal handled there reaches
+    # the caller as a SystemError whose cause is the handler's exception (seen on a loaded machine:
+    # SIGTERM reported as a crash). signal_behind finds it, through causes and contexts.
+    from hil.launcher import Terminated
+    from hil.lifetime import signal_behind
+
+    def wrapped(stop):
+        try:
+            try:
+                raise stop
+            except BaseException as inner:
+                raise SystemError("returned a result with an exception set") from inner
+        except SystemError as outer:
+            return outer
+
+    assert isinstance(signal_behind(wrapped(Terminated()), (KeyboardInterrupt, Terminated)), Terminated)
+    assert isinstance(signal_behind(wrapped(KeyboardInterrupt()), (KeyboardInterrupt,)), KeyboardInterrupt)
+    assert signal_behind(wrapped(ValueError("bad")), (KeyboardInterrupt, Terminated)) is None
+    assert signal_behind(SystemError("plain"), (KeyboardInterrupt,)) is None

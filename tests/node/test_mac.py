@@ -363,7 +363,7 @@ def test_determinism_for_a_seed():
     assert run_one(11) != run_one(12)
 
 
-def test_sensing_report_converts_linear_milliwatts_to_dbm():
+def test_sensing_report_keeps_the_s_rssi_in_milliwatts_and_gives_the_rsrp_in_dbm():
     class Sci:
         reservation_ms, priority = 100, 2
 
@@ -374,9 +374,15 @@ def test_sensing_report_converts_linear_milliwatts_to_dbm():
         s_rssi = np.array([1e-10, 0.0])
         decoded = [Decoded()]
 
-    s_rssi_dbm, scis = sensing_report(Reception())
-    assert s_rssi_dbm[0] == pytest.approx(-100.0) and s_rssi_dbm[1] < -250
+    s_rssi_mw, scis = sensing_report(Reception())
+    assert s_rssi_mw.tolist() == [1e-10, 0.0]
     assert scis == [(1, 1, 100, 2, pytest.approx(-90.0))]
+    # observe (dBm) and observe_mw keep the same sensing.
+    a, b = SpsMac(MacConfig(), 2, 1), SpsMac(MacConfig(), 2, 1)
+    a.observe_mw(5, s_rssi_mw, scis)
+    b.observe(5, 10 * np.log10(np.maximum(s_rssi_mw, 1e-30)), scis)
+    assert np.allclose(a.buffers.rssi_mw, b.buffers.rssi_mw, rtol=1e-12, atol=1e-29)  # 0 mW: -300 dBm
+    assert np.array_equal(a.buffers.sci_rsrp, b.buffers.sci_rsrp) and np.array_equal(a.buffers.sci_len, b.buffers.sci_len)
 
 
 def test_channel_busy_ratio_counts_subchannels_above_threshold_over_the_last_100_subframes():
