@@ -45,7 +45,7 @@ from hil.launcher import RunOutcome, RunSignals, Terminated, write_results
 from hil.lifetime import signal_behind
 from hil.scenario import Scenario
 from node.mac import SensingBuffers, channel_busy_ratios, record_sensing, warm_up as warm_up_mac
-from node.eventlog import LOG_FIELDS, cbr_row, end_row, log_line, reception_rows, tx_row
+from node.eventlog import LOG_FIELDS, cbr_row, end_row, log_line, reception_rows, rsrps_to_dbm, tx_rows
 from node.stack import CBR_EVERY_MS, STATUS_FIELDS, VehicleStack
 from radio.abstraction.receptions import SubframeAbstraction
 from radio.channel.scene import ChannelScene
@@ -290,6 +290,8 @@ class SystemLevel:
             warm_up_mac(self.scenario.mac, self.scenario.radio.pool().n_subchannels)
         self.phy.prepare()
         one = np.ones(1, np.int64)
+        rsrps_to_dbm(np.ones(1))
+        tx_rows(0, one, one, one, one)
         _by_vehicle(np.zeros(1, np.int64), *reception_rows(0, np.zeros(1, np.int64), [True], [-90.0], one, one, one,
                                                              one, one), 1)
 
@@ -302,9 +304,11 @@ class SystemLevel:
             if packet is not None:
                 self.built[i] = (tx, (self.ids[i], packet.seq, packet.subchannel, packet.created_subframe,
                                       packet.n_subchannels, tx.sci.reservation_ms))
-                self.logs.add(i, log_line(tx_row(k, packet)))
             wake = stack.wakeup(k + 1)
             self.wake[i] = _NEVER if wake is None else wake
+        if self.built:  # their tx rows (node.eventlog.tx_row), formatted together
+            fields = np.array([f for _, f in self.built.values()], np.int64)
+            self.logs.add_rows(np.array(list(self.built), np.int64), *tx_rows(k, *fields[:, 1:5].T))
 
     def _hear_batch(self, k: int, outcome, sent: dict) -> None:
         """What VehicleStack.hear does, for all the batched vehicles of subframe k at once: the CBR row,
@@ -317,9 +321,7 @@ class SystemLevel:
         if not self._all_batch_mac:  # the decoded SCIs of the batched receivers only
             keep = self._in_batch[receivers][rx]
             rx, tx, ok, rsrp = rx[keep], tx[keep], ok[keep], rsrp[keep]
-        rsrp_dbm = np.full(rsrp.size, -np.inf)
-        np.log10(rsrp, out=rsrp_dbm, where=rsrp > 0)
-        rsrp_dbm[rsrp > 0] *= 10.0
+        rsrp_dbm = rsrps_to_dbm(rsrp)
         # Per transmission on air (scenario order): sender id, seq, subchannel, created, L_subCH, reservation.
         fields = np.array([sent[i] for i, _, _ in outcome.on_air], np.int64).reshape(-1, len(_SENT_FIELDS))
         rx_nodes = receivers[rx]

@@ -12,7 +12,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["LOG_FIELDS", "RSRP_TEXT_RANGE_DBM", "rsrp_to_dbm", "rsrp_texts", "log_line", "tx_row", "cbr_row", "end_row", "reception_rows"]
+__all__ = ["LOG_FIELDS", "RSRP_TEXT_RANGE_DBM", "rsrp_to_dbm", "rsrps_to_dbm", "rsrp_texts", "log_line", "tx_row", "tx_rows", "cbr_row", "end_row", "reception_rows"]
 
 # The RSRPs the compiled formatting writes (reception_rows: the system level's, bounded by 33 dBm of
 # transmit power); rsrp_texts formats any float.
@@ -24,6 +24,15 @@ LOG_FIELDS = ("subframe", "event", "peer", "seq", "subchannel", "created_subfram
 def rsrp_to_dbm(rsrp_mw: float) -> float:
     """A log's PSSCH-RSRP in dBm (-inf for none measured)."""
     return 10 * math.log10(rsrp_mw) if rsrp_mw > 0 else -math.inf
+
+
+@njit(cache=True, nogil=True)
+def rsrps_to_dbm(rsrp_mw):
+    """rsrp_to_dbm of each RSRP (mW) of an array, in one pass: both take math.log10, the same number."""
+    out = np.empty(rsrp_mw.size)
+    for n in range(rsrp_mw.size):
+        out[n] = 10 * math.log10(rsrp_mw[n]) if rsrp_mw[n] > 0 else -math.inf
+    return out
 
 
 def rsrp_texts(rsrp_dbm) -> list[str]:
@@ -74,6 +83,14 @@ def reception_rows(k: int, tx, crc_ok, rsrp_dbm, sender_id, seq, subchannel, cre
                            np.asarray(created, np.int64), np.asarray(n_subchannels, np.int64))
 
 
+def tx_rows(k: int, seq, subchannel, created, n_subchannels) -> tuple[np.ndarray, np.ndarray]:
+    """The "tx" rows (tx_row) of packets sent in subframe k, as ASCII bytes and each row's length, the
+    bytes log_line writes: a compiled pass for a caller with many vehicles (the system level)."""
+    return _tx_rows(int(k), np.asarray(seq, np.int64), np.asarray(subchannel, np.int64),
+                    np.asarray(created, np.int64), np.asarray(n_subchannels, np.int64))
+
+
+_TX = np.frombuffer(b",tx,,", np.uint8)
 _RX = np.frombuffer(b",rx,", np.uint8)
 _FAIL = np.frombuffer(b",pssch_crc_fail,,,", np.uint8)
 _MINUS_INF = np.frombuffer(b"-inf", np.uint8)
@@ -130,6 +147,27 @@ def _rsrp_column(dbm):
         end = _put_rsrp(out, pos, dbm[n])
         lengths[n] = end - pos
         pos = end
+    return out[:pos], lengths
+
+
+@njit(cache=True, nogil=True)
+def _tx_rows(k, seq, subchannel, created, n_subchannels):
+    #   k,tx,,seq,subchannel,created_subframe,,n_subchannels,\r\n
+    out = np.empty(seq.size * _ROW_BYTES, np.uint8)
+    lengths = np.empty(seq.size, np.int64)
+    pos = 0
+    for n in range(seq.size):
+        start = pos
+        pos = _put_bytes(out, _put_int(out, pos, k), _TX)
+        for value in (seq[n], subchannel[n], created[n]):
+            pos = _put_int(out, pos, value)
+            out[pos] = 44
+            pos += 1
+        out[pos] = 44
+        pos = _put_int(out, pos + 1, n_subchannels[n])
+        out[pos:pos + 3] = _ROW_END
+        pos += 3
+        lengths[n] = pos - start
     return out[:pos], lengths
 
 

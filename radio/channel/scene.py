@@ -80,13 +80,17 @@ def _distances(positions, tx, rx, wrap_x_m):
     return out
 
 
+_LN10_OVER_10 = math.log(10.0) / 10.0
+
+
 @njit(cache=True, nogil=True)
 def _received_mw(tx_power_dbm, loss_db):
-    """dbm_to_mw(tx_power_dbm[:, None] - loss_db), in one pass."""
+    """dbm_to_mw(tx_power_dbm[:, None] - loss_db), in one pass, as exp (2.5x cheaper than pow, within
+    a few units in the last place)."""
     out = np.empty(loss_db.shape)
     for t in range(loss_db.shape[0]):
         for r in range(loss_db.shape[1]):
-            out[t, r] = 10.0 ** ((tx_power_dbm[t] - loss_db[t, r]) / 10.0)
+            out[t, r] = math.exp((tx_power_dbm[t] - loss_db[t, r]) * _LN10_OVER_10)
     return out
 
 

@@ -8,7 +8,9 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from node.eventlog import LOG_FIELDS, log_line, reception_rows, rsrp_texts
+from types import SimpleNamespace
+
+from node.eventlog import LOG_FIELDS, log_line, reception_rows, rsrp_texts, tx_row, tx_rows
 
 
 def dict_writer(rows) -> str:
@@ -47,4 +49,15 @@ def test_reception_rows_are_the_bytes_dict_writer_writes(k, data):
                              created_subframe="", rsrp_dbm=rsrp))
     expected = dict_writer(rows)
     assert text.tobytes().decode() == expected == "".join(log_line(r) for r in rows)
+    assert lengths.tolist() == [len(log_line(r)) for r in rows]
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 10**9), st.lists(st.tuples(*[st.integers(0, 2**40)] * 4), max_size=8))
+def test_tx_rows_are_the_bytes_dict_writer_writes(k, packets):
+    seq, sub, created, n_sub = (np.array([p[i] for p in packets], np.int64) for i in range(4))
+    text, lengths = tx_rows(k, seq, sub, created, n_sub)
+    rows = [tx_row(k, SimpleNamespace(seq=a, subchannel=b, created_subframe=c, n_subchannels=d))
+            for a, b, c, d in packets]
+    assert text.tobytes().decode() == dict_writer(rows) == "".join(log_line(r) for r in rows)
     assert lengths.tolist() == [len(log_line(r)) for r in rows]
