@@ -117,9 +117,11 @@ def main() -> None:
         base = {}
     else:
         base, base_reports, base_cbr = timings(old, history, more, args.repeats)
-        same = cbr == base_cbr and all(np.array_equal(a.s_a, b.s_a) and np.array_equal(a.s_b, b.s_b)
-                                       for a, b in zip(reports, base_reports))
-        print(f"baseline: node/mac.py at {args.baseline}; same S_A, S_B and CBR: {same}")
+        # S_B breaks ties in E its own way since the fused selection (a uniform key per candidate, not
+        # a permutation of S_A): the same size, and the same S_A and Th.
+        same = cbr == base_cbr and all(np.array_equal(a.s_a, b.s_a) and len(a.s_b) == len(b.s_b)
+                                       and a.threshold_dbm == b.threshold_dbm for a, b in zip(reports, base_reports))
+        print(f"baseline: node/mac.py at {args.baseline}; same S_A, Th, |S_B| and CBR: {same}")
     print(f"{'call':>20} {'us':>9} {'baseline us':>12} {'x faster':>9}")
     for name, us in now.items():
         b = base.get(name, float("nan"))

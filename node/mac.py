@@ -138,10 +138,17 @@ class Reservation:
 class CandidateReport:
     """36.213 §14.1.1.6 at subframe n: S_A after exclusion, S_B reported, rows (subframe, subchannel)."""
 
-    s_a: np.ndarray
+    s_a_mask: np.ndarray  # per flat candidate (y - n - T1) n_x + x, whether it is in S_A
     s_b: np.ndarray
     threshold_dbm: float  # Th after the 3 dB steps
     m_total: int
+    y0: int  # n + T1
+    n_x: int  # candidate subchannels per subframe
+
+    @property
+    def s_a(self) -> np.ndarray:
+        """S_A as rows (subframe, subchannel): worked out when asked (a selection needs only S_B)."""
+        return _resource_rows(self.y0, self.n_x, np.flatnonzero(self.s_a_mask))
 
 
 @dataclass
@@ -408,20 +415,16 @@ class SpsMac:
         y0, n_y = n + cfg.t1, cfg.t2 - cfg.t1 + 1  # step 1: R_{x,y}, y = n+T1 .. n+T2, flat (y - y0) n_x + x
         m_total = n_y * n_x
         if not cfg.sensing:
-            every = _resource_rows(y0, n_x, np.arange(m_total))
-            return CandidateReport(every, every, cfg.rsrp_threshold_dbm, m_total)
-        w = cfg.sensing_window_ms
-        half_duplex = _own_transmission_exclusion(self._tx_k, n, w, y0, n_y, step, c_resel, self._allowed)
-        reserved_rsrp = _reserved_by_others(self._sensed_k, self._sci_len, self._sci_rsv, self._sci_rsrp,
-                                            n, w, y0, n_y, cfg.subchannels_per_tx, step, c_resel)
-        need = -(-m_total // 5)
-        s_a, threshold = _raise_threshold(half_duplex, reserved_rsrp, cfg.rsrp_threshold_dbm, need)
-        metric = self.average_s_rssi_mw(n, p_tx).reshape(m_total)
-        # Step 9: the ceil(0.2 M_total) lowest, ties at random.
-        candidates = np.flatnonzero(s_a)
-        chosen = _lowest(metric, candidates[self._rng.permutation(len(candidates))], need)
-        return CandidateReport(_resource_rows(y0, n_x, candidates), _resource_rows(y0, n_x, chosen), threshold,
-                               m_total)
+            every = np.ones(m_total, np.bool_)
+            return CandidateReport(every, _resource_rows(y0, n_x, np.arange(m_total)), cfg.rsrp_threshold_dbm, m_total,
+                                   y0, n_x)
+        period = P_STEP if p_tx >= P_STEP or p_tx == 0 else p_tx  # step 8's
+        # Steps 5-9 in one compiled call; ties in E at random: by a uniform key per candidate.
+        s_a, chosen, threshold = _select_resources(
+            self._tx_k, self._sensed_k, self._rssi_mw, self._sci_len, self._sci_rsv, self._sci_rsrp, n,
+            cfg.sensing_window_ms, y0, n_y, cfg.subchannels_per_tx, step, c_resel, self._allowed,
+            cfg.rsrp_threshold_dbm, period, self._rng.random(m_total))
+        return CandidateReport(s_a, _resource_rows(y0, n_x, chosen), threshold, m_total, y0, n_x)
 
     def average_s_rssi_mw(self, n: int, reservation_ms: int | None = None) -> np.ndarray:
         """Step 8 of 36.213 §14.1.1.6 for a selection in subframe n: E_{x,y} (mW), the linear mean
@@ -566,26 +569,37 @@ def _average_s_rssi_mw(sensed_k, rssi_mw, n, w, y0, n_y, width, period):
 
 
 @njit(cache=True)
-def _lowest(metric, shuffled, need):
-    """Step 9: the `need` candidates of `shuffled` (S_A in a random order) with the lowest metric, the
-    earlier in `shuffled` first among equals (ties at random), as sorted candidate indices: what a stable
-    sort's first `need` hold, every one below the need-th lowest value and then the first equal to it."""
+def _select_resources(tx_k, sensed_k, rssi_mw, sci_len, sci_rsv, sci_rsrp, n, w, y0, n_y, width, step, c_resel,
+                      allowed, threshold, period, tie_keys):
+    """Steps 5-9 for one vehicle's sensing rows (SpsMac.candidate_resources): S_A (per flat candidate),
+    S_B (sorted flat indices) and Th after the 3 dB steps."""
+    half_duplex = _own_transmission_exclusion(tx_k, n, w, y0, n_y, step, c_resel, allowed)
+    reserved_rsrp = _reserved_by_others(sensed_k, sci_len, sci_rsv, sci_rsrp, n, w, y0, n_y, width, step, c_resel)
+    m_total = reserved_rsrp.size
+    need = -(-m_total // 5)
+    s_a, threshold = _raise_threshold(half_duplex, reserved_rsrp, threshold, need)
+    metric = _average_s_rssi_mw(sensed_k, rssi_mw, n, w, y0, n_y, width, period).ravel()
+    return s_a, _lowest(metric, np.flatnonzero(s_a), tie_keys, need), threshold
+
+
+@njit(cache=True)
+def _lowest(metric, candidates, tie_keys, need):
+    """Step 9: the `need` candidates (flat indices) with the lowest metric, ties broken by the lower
+    tie key (a uniform draw per candidate: ties at random), as sorted indices: every one below the
+    need-th lowest value, then those equal to it in tie-key order."""
     chosen = np.zeros(metric.size, np.bool_)
-    if need >= shuffled.size:
-        chosen[shuffled] = True
+    if need >= candidates.size:
+        chosen[candidates] = True
         return np.flatnonzero(chosen)
-    kth = np.partition(metric[shuffled], need - 1)[need - 1]
+    kth = np.partition(metric[candidates], need - 1)[need - 1]
     taken = 0
-    for c in shuffled:
+    for c in candidates:
         if metric[c] < kth:
             chosen[c] = True
             taken += 1
-    for c in shuffled:
-        if taken == need:
-            break
-        if metric[c] == kth:
-            chosen[c] = True
-            taken += 1
+    equal = candidates[metric[candidates] == kth]
+    for c in equal[np.argsort(tie_keys[equal], kind="mergesort")][:need - taken]:
+        chosen[c] = True
     return np.flatnonzero(chosen)
 
 

@@ -429,4 +429,4 @@ print(sorted(name for name, n in loaded.items() if n))
     result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=tmp_path,
                             env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])})
     assert result.returncode == 0, result.stderr
-    assert "_record_sensing" in result.stdout and "_average_s_rssi_mw" in result.stdout
+    assert "_record_sensing" in result.stdout and "_select_resources" in result.stdout

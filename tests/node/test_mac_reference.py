@@ -98,10 +98,11 @@ def reference(history, v, config, n_subchannels, n, p_tx, c_resel):
     return s_a, threshold, {c: (value if value is not None else min(known, default=0.0)) for c, value in e.items()}
 
 
-def reference_s_b(s_a, e, rng):
-    """Step 9: the ceil(0.2 M_total) candidates of S_A with the lowest E, equals in a random order (rng)."""
-    shuffled = [s_a[i] for i in rng.permutation(len(s_a))]
-    return sorted(sorted(shuffled, key=lambda c: e[c])[:math.ceil(0.2 * len(e))])
+def reference_s_b(s_a, e, rng, y0, n_x):
+    """Step 9: the ceil(0.2 M_total) candidates of S_A with the lowest E, equals at random: by the lower
+    of a uniform draw per candidate (rng: one per candidate, in flat order (y - y0) n_x + x)."""
+    keys = rng.random(len(e))
+    return sorted(sorted(s_a, key=lambda c: (e[c], keys[(c[0] - y0) * n_x + c[1]]))[:math.ceil(0.2 * len(e))])
 
 
 def reference_cbr(history, v, n_subchannels, k, threshold_dbm):
@@ -150,6 +151,8 @@ def test_candidate_resources_and_cbr_match_the_clause_reference(seed):
                                        atol=1e-15 * history.buffers.rssi_mw[v].max())
             # Step 9 on the MAC's own E (sums in another order may differ in the last bit, and E ties
             # are common: idle subframes sit at one noise floor).
+            e_mac_shape_x = e_mac.shape[1]
             e_mac = {(y, x): e_mac[i, x] for i, y in enumerate(ys) for x in range(e_mac.shape[1])}
-            assert [tuple(r) for r in report.s_b.tolist()] == reference_s_b(s_a, e_mac, draws)
+            assert [tuple(r) for r in report.s_b.tolist()] == reference_s_b(s_a, e_mac, draws, n + config.t1,
+                                                                            e_mac_shape_x)
             assert mac._rng.random() == draws.random()  # the same draws, no more
