@@ -27,6 +27,7 @@ from sumo_bridge.protocol import WorldState
 
 __all__ = ["VehicleStack", "STATUS_FIELDS", "CBR_EVERY_MS"]
 
+CYCLIC_SHIFT_BLOCK = 64
 CBR_EVERY_MS = 100  # a vehicle with a MAC logs its channel busy ratio this often (a "cbr" row)
 
 # status-<id>.csv (with an application): the statuses every ms; vehicle-<id>.csv: node.eventlog.
@@ -44,6 +45,7 @@ class VehicleStack:
         self.traffic = PeriodicTraffic(config.node_id, config.traffic, self.pool.n_subchannels, config.seed,
                                        config.processing_latency_ms)
         self._cyclic_shifts = np.random.default_rng(np.random.SeedSequence(config.seed, spawn_key=(config.node_id, 11)))
+        self._shift_draws: list[int] = []  # drawn CYCLIC_SHIFT_BLOCK at a time: one draw per packet costs more
         self.app = self.mac = self.outbox = None
         self._waiting: Packet | None = None  # a generator packet the MAC has not granted yet
         if config.app is not None or config.traffic.scheduler == "mac":
@@ -76,8 +78,15 @@ class VehicleStack:
                                transmission_format=traffic.transmission_format,
                                priority=grant.priority if grant else 0,
                                reservation_ms=grant.reservation_ms if grant else 0,
-                               pscch_cyclic_shift=PSCCH_CYCLIC_SHIFTS[int(self._cyclic_shifts.integers(4))])
+                               pscch_cyclic_shift=self._next_cyclic_shift())
         return tx, packet
+
+    def _next_cyclic_shift(self) -> int:
+        """The PSCCH DMRS cyclic shift of the next transmission, uniform over {0, 3, 6, 9} (36.213 §14.2.1)."""
+        if not self._shift_draws:
+            self._shift_draws = [PSCCH_CYCLIC_SHIFTS[i] for i in self._cyclic_shifts.integers(4, size=CYCLIC_SHIFT_BLOCK)]
+            self._shift_draws.reverse()
+        return self._shift_draws.pop()
 
     def wakeup(self, k: int) -> int | None:
         """The first subframe >= k for which `next_transmission` can do anything (None: never): every
