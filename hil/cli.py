@@ -199,6 +199,13 @@ def run_testbed(args) -> int:
     except ScenarioError as error:
         print(f"hil run: {error}", file=sys.stderr)
         return 2
+    if scenario.world.kind != "none":  # a leader profile the world's acceleration limits cut short
+        from sumo_bridge.profiles import clipping_notice
+
+        for v in scenario.world_spec().vehicles:
+            note = clipping_notice(v.profile, v.accel_limits_mps2) if v.profile is not None else None
+            if note:
+                print(f"hil run: note: vehicle {v.vehicle}: {note}", file=sys.stderr)
     from hil.launcher import memory_shortfall
 
     shortfall = memory_shortfall(scenario)

@@ -245,7 +245,7 @@ class PlatoonConfig:
     direction: str = "forward"  # forward (+x) or backward, on the built highway
     leader_start_m: float = 200.0
     edges: tuple[str, ...] = ()  # the route on a given network (default: the built highway's direction)
-    leader_profile: str = "constant"  # constant, paper_highway, sdr2_pulse, hil3_pulse, speed_table, commanded
+    leader_profile: str = "constant"  # sumo_bridge.profiles.PRESETS, speed_table, or commanded
     profile_table: tuple[tuple[float, ...], ...] = ()  # speed_table rows: (t_s, speed) or (t_s, vx, vy, vz)
 
     def gaps(self) -> tuple[float, ...]:

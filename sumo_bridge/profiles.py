@@ -12,6 +12,17 @@ Presets from the paper (../shared/paper, §3 and §4):
   intent, a parabolic pulse whose peak is 4 m/s^2: a(t) = 4 (2478 - t)(t - 478) / 1000^2.
 - `hil3_pulse` (§3, eq. "acc2"): likewise 4 (4000 - t)(t - 2400) / 800^2 for 2400 <= t <= 4000 ms.
 
+Benchmark profiles of Plexe (Segata et al., the platooning extension of Veins), so string stability
+can be compared with its controllers' published runs:
+
+- `sinusoid`: v(t) = 100 km/h + 10 km/h sin(2 pi 0.2 Hz t) (Plexe's sinusoidal scenario:
+  leaderOscillationFrequency 0.2 Hz, oscillationAmplitude 10 km/h), i.e. a(t) = 2 pi 0.2 (10 / 3.6)
+  cos(2 pi 0.2 t), peak 3.49 m/s^2. The platoon should enter at 100 km/h (its speed_mps 27.78). Under
+  the paper's limits [-2.94, 4] the bridge clips the braking half-waves (`clipped`, said at `hil run`).
+- `emergency_braking`: cruise until 5 s, then brake at 8 m/s^2 (Plexe's braking scenario) until
+  stopped (the world holds a speed at zero). 8 m/s^2 is beyond the paper's -2.94 m/s^2 limit: the
+  bridge clips it to the scenario's, and `hil run` says so.
+
 Tables give a speed (or, in 3-D, a velocity) against time, linear in between; the acceleration is
 each segment's slope. A profile never looks at the vehicle: it is a pure function of t.
 """
@@ -21,7 +32,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-PRESETS = ("constant", "paper_highway", "sdr2_pulse", "hil3_pulse")
+PRESETS = ("constant", "paper_highway", "sdr2_pulse", "hil3_pulse", "sinusoid", "emergency_braking")
+
+SINUSOID_HZ, SINUSOID_AMPLITUDE_MPS, SINUSOID_MEAN_MPS = 0.2, 10.0 / 3.6, 100.0 / 3.6
+BRAKING_START_S, BRAKING_MPS2 = 5.0, 8.0
 
 
 @dataclass(frozen=True)
@@ -68,7 +82,37 @@ class LeaderProfile:
             return _pulse(t_ms, 478.0, 2478.0, 4.0)
         if self.name == "hil3_pulse":
             return _pulse(t_ms, 2400.0, 4000.0, 4.0)
+        if self.name == "sinusoid":
+            omega = 2.0 * np.pi * SINUSOID_HZ
+            return float(omega * SINUSOID_AMPLITUDE_MPS * np.cos(omega * t_s))
+        if self.name == "emergency_braking":
+            return -BRAKING_MPS2 if t_s >= BRAKING_START_S else 0.0
         raise ValueError(f"unknown leader profile {self.name!r} (presets: {', '.join(PRESETS)})")
+
+
+    def extremes(self) -> tuple[float, float]:
+        """(lowest, highest) acceleration the profile asks for (m/s^2; per axis for a velocity table)."""
+        if self.table is not None:
+            t = self.table.times_s
+            slopes = np.diff(self.table.values, axis=0) / np.diff(t).reshape(-1, *[1] * (self.table.values.ndim - 1))
+            return float(np.min(slopes, initial=0.0)), float(np.max(slopes, initial=0.0))
+        if self.name == "sinusoid":
+            peak = 2.0 * np.pi * SINUSOID_HZ * SINUSOID_AMPLITUDE_MPS
+            return -peak, peak
+        if self.name == "emergency_braking":
+            return -BRAKING_MPS2, 0.0
+        samples = [self.accel(t_ms * 1e-3) for t_ms in range(0, 60_000, 10)]
+        return float(min(samples)), float(max(samples))
+
+
+def clipping_notice(profile: LeaderProfile, accel_limits_mps2: tuple[float, float]) -> str | None:
+    """What the bridge's clipping to the scenario's acceleration limits does to a profile, or None."""
+    low, high = profile.extremes()
+    lo_limit, hi_limit = accel_limits_mps2
+    if low >= lo_limit and high <= hi_limit:
+        return None
+    return (f"leader profile {profile.name!r} asks for {low:.2f} .. {high:.2f} m/s^2; the world's limits "
+            f"[{lo_limit:g}, {hi_limit:g}] clip it (world.accel_limits_mps2)")
 
 
 def make_profile(name: str, table=()) -> LeaderProfile:

@@ -9,6 +9,7 @@ import sumolib
 
 from hil.scenario import ScenarioError, load
 from sumo_bridge.network import build_highway
+from sumo_bridge.profiles import clipping_notice
 from sumo_bridge.protocol import encode_state
 from sumo_bridge.sumo import SumoError
 from sumo_bridge.world import STEP_S, make_world
@@ -271,3 +272,32 @@ def test_listening_addresses_reads_the_kernels_table():
 
         assert listening_addresses(port) == [f"127.0.0.1:{port}"]
     assert listening_addresses(port) == []
+
+
+def test_plexe_sinusoid_leader_follows_100_kmh_plus_10_sin_0_2_hz(world_of):
+    # Plexe's sinusoidal leader: v = 100 + 10 sin(2 pi 0.2 t) km/h, peak 3.49 m/s^2, within [-4, 4].
+    s = scenario(platoon={"leader_profile": "sinusoid", "speed_mps": 100 / 3.6},
+                 world={"accel_limits_mps2": [-4.0, 4.0]})
+    assert clipping_notice(s.world_spec().vehicles[0].profile, (-4.0, 4.0)) is None
+    w = world_of(s)
+    w.start()
+    worst = 0.0
+    for k in range(1, 7001):
+        state = w.step({})
+        if k % 50 == 0:
+            expected = (100 + 10 * math.sin(2 * math.pi * 0.2 * k * STEP_S)) / 3.6
+            worst = max(worst, abs(state.speed_mps[0] - expected))
+    assert worst < 1e-4
+
+
+def test_emergency_braking_is_clipped_to_the_worlds_limit_and_said_so(world_of):
+    # Plexe's 8 m/s^2 braking from 5 s; the paper's limit -2.94 m/s^2 clips it, and the notice says so.
+    s = scenario(platoon={"leader_profile": "emergency_braking", "speed_mps": 10.0})
+    note = clipping_notice(s.world_spec().vehicles[0].profile, s.world.accel_limits_mps2)
+    assert "-8.00" in note and "[-2.94, 4]" in note and "world.accel_limits_mps2" in note
+    w = world_of(s)
+    w.start()
+    speeds = [w.step({}).speed_mps[0] for _ in range(10000)]
+    assert speeds[4998] == pytest.approx(10.0)  # cruising until 5 s
+    assert speeds[5999] == pytest.approx(10.0 - 2.94, abs=1e-6)  # 1 s at the clipped -2.94 m/s^2
+    assert speeds[-1] == 0.0 and min(speeds) == 0.0  # stopped, never reversing
