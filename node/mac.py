@@ -50,7 +50,11 @@ Simplifications:
   control, no sl-ReselectAfter, no re-evaluation or pre-emption (Rel-16);
 - T2 <= RRI for RRI < 100 ms: 36.213 only asks T2 to meet the latency requirement, and a packet made
   every RRI must go before the next one;
-- 10 ms is not an LTE reservation period (Table 14.2.1-2 starts at 20 ms), so rri_ms rejects it.
+- 10 ms is not an LTE reservation period (Table 14.2.1-2 starts at 20 ms), so rri_ms rejects it,
+  unless `allow_nonstandard_rri` (NOT 3GPP: the paper's §4 highway): then rri_ms = 10 with
+  T1 <= T2 <= 10, the SCI carries it in a code the table leaves reserved (radio.sidelink.sci), the
+  counter is drawn from [25, 75] (the 38.321 formula, which floors the RRI at 20 ms), and 10 ms joins
+  the periods step 5 projects our own transmissions by (unless allowed_reservations_ms is given).
 """
 from __future__ import annotations
 
@@ -61,11 +65,12 @@ from typing import Iterable
 import numpy as np
 from numba import njit
 
-from radio.sidelink.sci import RESERVATION_MS_TO_CODE
+from radio.sidelink.sci import NONSTANDARD_RESERVATION_CODE_TO_MS, STANDARD_RESERVATION_CODE_TO_MS
 
 P_STEP = 100  # Table 14.1.1-1, FDD
 CBR_WINDOW_MS = 100  # 36.214 §5.1.30: CBR over subframes [n-100, n-1]
-RESERVATIONS_MS = tuple(sorted(ms for ms in RESERVATION_MS_TO_CODE if ms))  # Table 14.2.1-2: 20, 50, 100..1000
+RESERVATIONS_MS = tuple(sorted(ms for ms in STANDARD_RESERVATION_CODE_TO_MS.values() if ms))  # Table 14.2.1-2: 20, 50, 100..1000
+NONSTANDARD_RESERVATIONS_MS = tuple(sorted(NONSTANDARD_RESERVATION_CODE_TO_MS.values()))  # 10: allow_nonstandard_rri
 UNUSED_RELEASE_MS = 1000  # 36.321 §5.14.1.1: no transmission on the grant during the last second
 
 
@@ -88,24 +93,39 @@ class MacConfig:
     sensing: bool = True  # False: uniform random selection over all candidates (the baseline)
     subchannels_per_tx: int = 1  # L_subCH
     sensing_window_ms: int = 10 * P_STEP  # step 2: t_{n-10 P_step} .. t_{n-1}
-    allowed_reservations_ms: tuple[int, ...] = RESERVATIONS_MS  # restrictResourceReservationPeriod (step 5)
+    # restrictResourceReservationPeriod (step 5); None: every period of Table 14.2.1-2, and 10 ms with
+    # allow_nonstandard_rri
+    allowed_reservations_ms: tuple[int, ...] | None = None
     cbr_threshold_dbm: float = -94.0  # sl-ThresS-RSSI-CBR (36.331: -112..-16 dBm in 2 dB steps)
+    allow_nonstandard_rri: bool = False  # NOT 3GPP: rri_ms = 10 (the paper's §4), T2 <= 10
 
     def __post_init__(self) -> None:
-        t2_max = min(100, self.rri_ms) if self.rri_ms in RESERVATIONS_MS else 100
+        periods = RESERVATIONS_MS + (NONSTANDARD_RESERVATIONS_MS if self.allow_nonstandard_rri is True else ())
+        if self.allowed_reservations_ms is None:
+            object.__setattr__(self, "allowed_reservations_ms", tuple(sorted(periods)))
+        valid_rri = self.rri_ms in periods
+        short = valid_rri and self.rri_ms < min(RESERVATIONS_MS)  # the non-standard 10 ms
+        t2_min, t2_max = (self.t1, self.rri_ms) if short else (20, min(100, self.rri_ms) if valid_rri else 100)
+        rri_rule = (f"must be one of {RESERVATIONS_MS} (36.213 Table 14.2.1-2)"
+                    + ("" if self.allow_nonstandard_rri is True else
+                       f", or {NONSTANDARD_RESERVATIONS_MS} with allow_nonstandard_rri = true (not 3GPP)"))
         checks = (
-            ("rri_ms", self.rri_ms in RESERVATIONS_MS, f"must be one of {RESERVATIONS_MS} (36.213 Table 14.2.1-2)"),
+            ("allow_nonstandard_rri", isinstance(self.allow_nonstandard_rri, bool), "must be a bool"),
+            ("rri_ms", valid_rri, rri_rule if self.allow_nonstandard_rri is not True else
+             f"must be one of {periods} (36.213 Table 14.2.1-2, and the non-standard {NONSTANDARD_RESERVATIONS_MS})"),
             ("priority", 0 <= self.priority <= 7, "must be in 0..7"),
             ("t1", 1 <= self.t1 <= 4, "must be in 1..4"),
-            ("t2", 20 <= self.t2 <= t2_max, f"must be in 20..{t2_max} (100, or the RRI if shorter)"),
+            ("t2", t2_min <= self.t2 <= t2_max,
+             f"must be in {t2_min}..{t2_max} (T1..RRI for the non-standard RRI)" if short else
+             f"must be in 20..{t2_max} (100, or the RRI if shorter)"),
             ("rsrp_threshold_dbm", math.isfinite(self.rsrp_threshold_dbm), "must be finite"),
             ("prob_keep", 0.0 <= self.prob_keep <= 0.8, "must be in 0..0.8 (probResourceKeep)"),
             ("sensing", isinstance(self.sensing, bool), "must be a bool"),
             ("subchannels_per_tx", self.subchannels_per_tx >= 1, "must be at least 1"),
             ("sensing_window_ms", self.sensing_window_ms >= P_STEP, f"must be at least {P_STEP}"),
             ("allowed_reservations_ms", len(self.allowed_reservations_ms) > 0
-             and all(p in RESERVATIONS_MS for p in self.allowed_reservations_ms),
-             f"must be a non-empty subset of {RESERVATIONS_MS}"),
+             and all(p in periods for p in self.allowed_reservations_ms),
+             f"must be a non-empty subset of {periods}"),
         )
         for name, ok, message in checks:
             if not ok:

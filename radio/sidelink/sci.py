@@ -7,7 +7,11 @@ import numpy as np
 
 SCI_BITS = 32
 # Resource reservation field (36.213 Table 14.2.1-2): code -> reservation interval in ms (0 = none).
-RESERVATION_CODE_TO_MS = {0: 0, **{x: 100 * x for x in range(1, 11)}, 11: 50, 12: 20}
+STANDARD_RESERVATION_CODE_TO_MS = {0: 0, **{x: 100 * x for x in range(1, 11)}, 11: 50, 12: 20}
+# NOT 3GPP: the paper's 10 ms reservation (its §4 highway) in code 13, which Table 14.2.1-2 leaves
+# reserved; only a MAC configured with allow_nonstandard_rri sends it (node.mac.MacConfig).
+NONSTANDARD_RESERVATION_CODE_TO_MS = {13: 10}
+RESERVATION_CODE_TO_MS = {**STANDARD_RESERVATION_CODE_TO_MS, **NONSTANDARD_RESERVATION_CODE_TO_MS}
 RESERVATION_MS_TO_CODE = {ms: code for code, ms in RESERVATION_CODE_TO_MS.items()}
 
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from node.mac import Grant, MacConfig, SpsMac, sensing_report
+from radio.sidelink.sci import Sci1, pack, unpack
 
 N = 2000  # selection subframe of the hand-worked cases: a multiple of 100, after a full sensing window
 
@@ -333,6 +334,28 @@ def test_a_candidate_with_nothing_monitored_ranks_with_the_best_known_not_below_
 def test_bad_config_names_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         MacConfig(**{field: value})
+
+
+def test_the_papers_10_ms_rri_only_behind_allow_nonstandard_rri():
+    # 36.213 Table 14.2.1-2 starts at 20 ms: rri_ms = 10 is refused, naming the switch that allows it.
+    with pytest.raises(ValueError, match="allow_nonstandard_rri = true"):
+        MacConfig(rri_ms=10, t2=10)
+    config = MacConfig(rri_ms=10, t2=10, allow_nonstandard_rri=True)
+    assert 10 in config.allowed_reservations_ms and 10 not in MacConfig().allowed_reservations_ms
+    for t2 in (11, 20):  # T2 <= RRI
+        with pytest.raises(ValueError, match="t2 must be in 1..10"):
+            MacConfig(rri_ms=10, t2=t2, allow_nonstandard_rri=True)
+    with pytest.raises(ValueError, match="allow_nonstandard_rri must be a bool"):
+        MacConfig(allow_nonstandard_rri="yes")
+    # Semi-persistent every 10 ms on one subchannel, the SCI announcing 10 ms (code 13, reserved in the table).
+    mac = SpsMac(config, 2, rng_seed=3)
+    grants = [g for k in range(0, 300) if (g := mac.grant(k, 190 if k % 10 == 0 else None)) is not None]
+    periodic = [g for g in grants if not g.one_shot]
+    assert len(grants) == 30 and len({g.subchannel for g in periodic[:20]}) == 1
+    assert np.all(np.diff([g.subframe for g in periodic[:20]]) == 10)
+    assert all(g.reservation_ms in (10, 0) for g in grants) and periodic[0].reservation_ms == 10
+    sci = Sci1(reservation_ms=10, riv=1, mcs=5)
+    assert pack(sci, 2)[3:7].tolist() == [1, 1, 0, 1] and unpack(pack(sci, 2), 2) == sci
 
 
 def test_t2_bounded_by_a_short_rri_and_pool_size_checked():

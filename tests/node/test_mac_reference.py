@@ -36,7 +36,7 @@ class History:
                 for first in rng.choice(n_subchannels, min(n_subchannels, rng.choice((0, 0, 0, 1, 2))),
                                         replace=False).tolist():
                     length = int(rng.integers(1, n_subchannels - first + 1))
-                    reservation = int(rng.choice((0, 20, 50, 100, 100, 100, 200, 500, 1000)))
+                    reservation = int(rng.choice((0, 10, 20, 50, 100, 100, 100, 200, 500, 1000)))
                     scis.append((v, first, length, reservation, float(rng.uniform(-125.0, -60.0))))
             record_sensing(self.buffers, listeners, k, rssi,
                            tuple(np.array(c) for c in zip(*scis)) if scis else None)
@@ -116,14 +116,15 @@ def reference_cbr(history, v, n_subchannels, k, threshold_dbm):
 def random_case(seed):
     rng = np.random.default_rng(seed)
     n_subchannels = int(rng.integers(1, 6))
-    rri = int(rng.choice((20, 50, 100, 100, 200, 1000)))
+    rri = int(rng.choice((10, 20, 50, 100, 100, 200, 1000)))  # 10: the paper's non-standard RRI
     t1 = int(rng.integers(1, 5))
     config = MacConfig(
-        rri_ms=rri, t1=t1, t2=int(rng.integers(20, min(100, rri) + 1)),
+        rri_ms=rri, t1=t1, t2=int(rng.integers(t1, 11) if rri == 10 else rng.integers(20, min(100, rri) + 1)),
+        allow_nonstandard_rri=rri == 10,
         subchannels_per_tx=int(rng.integers(1, n_subchannels + 1)),
         sensing_window_ms=int(rng.choice((100, 300, 1000))), rsrp_threshold_dbm=float(rng.uniform(-128, -95)),
         cbr_threshold_dbm=float(rng.uniform(-120, -80)),
-        allowed_reservations_ms=RESERVATIONS_MS if rng.random() < 0.7 else
+        allowed_reservations_ms=None if rng.random() < 0.7 else
         tuple(sorted(rng.choice(RESERVATIONS_MS, 3, replace=False).tolist())))
     w = config.sensing_window_ms
     n = int(rng.choice((w // 3, w - 1, w, w + 37, 2 * w + 5, 3 * w)))  # the first window too
