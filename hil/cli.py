@@ -1,5 +1,5 @@
-"""The `hil` command: link-level experiments (link), the testbed (run, compare) and its processes by hand
-(emulator, node, bridge)."""
+"""The `hil` command: link-level experiments (link), the testbed (run, compare, sweep) and its processes by
+hand (emulator, node, bridge)."""
 from __future__ import annotations
 
 import argparse
@@ -182,7 +182,7 @@ def run_testbed(args) -> int:
 
     from tqdm import tqdm
 
-    from hil.launcher import launch
+    from hil.launcher import run_scenario
     from hil.scenario import ScenarioError, load
 
     import os
@@ -214,12 +214,7 @@ def run_testbed(args) -> int:
         last[0] = done
 
     started = time.monotonic()
-    if scenario.radio.phy == "abstract":  # the system level: one process, no waveforms
-        from hil.system import run_system
-
-        outcome = run_system(scenario, run_dir, progress)
-    else:
-        outcome = launch(args.scenario, args.set, scenario, run_dir, progress)
+    outcome = run_scenario(args.scenario, args.set, scenario, run_dir, progress)
     bar.close()
     wall_s = time.monotonic() - started
     m = outcome.metrics or {}
@@ -397,6 +392,9 @@ def main(argv: list[str] | None = None) -> int:
     _link_parser(sub)
     _run_parser(sub)
     _compare_parser(sub)
+    from hil.sweep import add_sweep_parser
+
+    add_sweep_parser(sub)
     _process_parser(sub)
     args = parser.parse_args(argv)
     return args.func(args)

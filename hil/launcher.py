@@ -190,6 +190,17 @@ def launch(scenario_path: Path, overrides: list[str], scenario: Scenario, run_di
         return _supervise(processes, reader, signals, scenario, run_dir, done, warm_files)
 
 
+def run_scenario(scenario_path: Path, overrides: list[str], scenario: Scenario, run_dir: Path,
+                 progress=None) -> RunOutcome:
+    """One run of `hil run` (and of each point of `hil sweep`): phy = "abstract" in this process
+    (hil.system), phy = "iq" as the multi-process testbed (`launch`)."""
+    if scenario.radio.phy == "abstract":
+        from hil.system import run_system
+
+        return run_system(scenario, run_dir, progress)
+    return launch(scenario_path, overrides, scenario, run_dir, progress)
+
+
 def _supervise(processes, reader, signals, scenario, run_dir, done, warm_files) -> RunOutcome:
     code, message = 0, "completed"
     interrupted = False
