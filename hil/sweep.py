@@ -150,25 +150,6 @@ def finished_metrics(point: Point) -> dict | None:
     return metrics if metrics.get("complete") is True and scenario == point.resolved else None
 
 
-def run_point(scenario_path: str, overrides: list[str], run_dir: str) -> dict:
-    """One point, in a Dask worker: `hil run`'s run function; its outcome (exit code, message, metrics,
-    run time). An IQ point whose processes the host has no memory for is refused, as `hil run` does."""
-    from hil.launcher import memory_shortfall, run_scenario
-    from hil.scenario import load
-
-    scenario = load(scenario_path, overrides)
-    shortfall = memory_shortfall(scenario)
-    if shortfall:
-        return {"exit_code": 2, "message": f"refused on this worker: {shortfall}", "metrics": None, "run_s": 0.0}
-    path = Path(run_dir)
-    # A metrics.json left from an earlier run must not pass this run's as finished if this one is cut off.
-    (path / "metrics.json").unlink(missing_ok=True)
-    started = time.monotonic()
-    outcome = run_scenario(Path(scenario_path), overrides, scenario, path)
-    return {"exit_code": outcome.exit_code, "message": outcome.message, "metrics": outcome.metrics,
-            "run_s": time.monotonic() - started}
-
-
 def flatten(metrics: dict, prefix: str = "") -> dict:
     """The scalars of a metrics document with dotted names (lists, e.g. prr_by_distance, are left out)."""
     flat = {}
@@ -203,6 +184,8 @@ def _cluster(scheduler: str | None, workers: int | None):
     """(client, cluster or None): a Client of the existing scheduler, or of a new LocalCluster."""
     from distributed import Client, LocalCluster
 
+    from hil.sweep_worker import TerminalInterruptToClient
+
     if scheduler:
         try:
             return Client(scheduler, timeout=CONNECT_TIMEOUT_S), None
@@ -214,7 +197,9 @@ def _cluster(scheduler: str | None, workers: int | None):
     # that restarted a worker over a large highway would kill its point, not save memory.
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                            dashboard_address=None, memory_limit=0)
-    return Client(cluster), cluster
+    client = Client(cluster)
+    client.register_plugin(TerminalInterruptToClient())
+    return client, cluster
 
 
 def _error_text(error: BaseException) -> str:
@@ -228,7 +213,6 @@ def sweep(points: list[Point], scenario_path: Path, keys: list[str], out: Path, 
     from tqdm import tqdm
 
     started = time.monotonic()
-    out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "sweep.csv"
     rows: dict[int, dict] = {}
     todo = []
@@ -243,16 +227,19 @@ def sweep(points: list[Point], scenario_path: Path, keys: list[str], out: Path, 
     def ordered() -> list[dict]:
         return [rows[i] for i in sorted(rows)]
 
-    write_csv(ordered(), csv_path)
     echo(f"{len(points)} points: {len(rows)} finished before, {len(todo)} to run")
+    client, cluster = _cluster(scheduler, workers) if todo else (None, None)  # a bad --scheduler: nothing written
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv(ordered(), csv_path)
     if not todo:
         counts["wall_s"] = time.monotonic() - started
         return ordered(), counts
-    client, cluster = _cluster(scheduler, workers)
     bar = tqdm(total=len(points), initial=len(rows), unit="point", file=sys.stderr, dynamic_ncols=True)
     futures = {}
     try:
         from distributed import as_completed
+
+        from hil.sweep_worker import run_point
 
         echo(f"Dask: {len(client.scheduler_info(n_workers=-1)['workers'])} workers at {client.scheduler.address}")
         for i in todo:
