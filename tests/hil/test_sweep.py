@@ -9,6 +9,7 @@ import re
 import signal
 import socket
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -208,3 +209,33 @@ def test_a_point_is_finished_only_by_a_complete_run_of_its_own_scenario(tmp_path
     assert sweep.finished_metrics(point) == {"complete": True, "prr": 0.5}
     (other,) = sweep.plan(SCENARIO, [parse_grid(f"{DENSITY}=5")], 1, ["run.duration_ms=300"], tmp_path)
     assert other.run_dir == point.run_dir and sweep.finished_metrics(other) is None  # run with other settings
+
+
+@pytest.mark.processes
+def test_a_sweep_on_an_existing_cluster_started_with_dask_scheduler_and_dask_worker(tmp_path):
+    """The multi-host recipe of the README on one host: `dask scheduler`, `dask worker`, --scheduler."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    address = f"tcp://127.0.0.1:{port}"
+    dask = Path(sys.executable).with_name("dask")
+    started = []
+    try:
+        started.append(subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
+        started.append(subprocess.Popen([dask, "worker", address, "--nworkers", "2", "--nthreads", "1", "--host",
+                                         "127.0.0.1", "--no-dashboard"], stdout=subprocess.DEVNULL,
+                                        stderr=subprocess.DEVNULL, start_new_session=True))
+        out = tmp_path / "sweep"
+        result = _sweep(out, "--grid", f"{DENSITY}=5,10", "--seeds", "1", "--scheduler", address)
+        assert result.returncode == 0, result.stdout + result.stderr
+        assert f"workers at {address}" in result.stdout and "2 ran, 0 failed" in result.stdout
+        assert [r[DENSITY] for r in _rows(out)] == ["5", "10"]
+        assert all((out / r["run_dir"] / "metrics.json").exists() for r in _rows(out))
+        assert not _refused(port)  # the sweep leaves a cluster it did not start running
+    finally:
+        for proc in reversed(started):
+            proc.terminate()
+            proc.wait(timeout=60)
+    for proc in started:
+        assert wait_until_gone("-s", str(proc.pid)) == []
