@@ -208,8 +208,8 @@ def _error_text(error: BaseException) -> str:
 
 def sweep(points: list[Point], scenario_path: Path, keys: list[str], out: Path, scheduler: str | None,
           workers: int | None, echo=print) -> tuple[list[dict], dict]:
-    """Run the points not finished yet; (rows of every point, counts: skipped, ran, failed, interrupted,
-    run_s (sum of the runs' own times), wall_s)."""
+    """Run the points not finished yet; (rows of every point, counts: skipped, ran, failed, interrupted
+    (0, or 130 for Ctrl-C, 143 for SIGTERM), run_s (sum of the runs' own times), wall_s)."""
     from tqdm import tqdm
 
     started = time.monotonic()
@@ -222,7 +222,7 @@ def sweep(points: list[Point], scenario_path: Path, keys: list[str], out: Path, 
             todo.append(i)
         else:
             rows[i] = row_of(point, out, "ok", metrics=metrics)
-    counts = {"skipped": len(rows), "ran": 0, "failed": 0, "interrupted": False, "run_s": 0.0}
+    counts = {"skipped": len(rows), "ran": 0, "failed": 0, "interrupted": 0, "run_s": 0.0}
 
     def ordered() -> list[dict]:
         return [rows[i] for i in sorted(rows)]
@@ -234,8 +234,11 @@ def sweep(points: list[Point], scenario_path: Path, keys: list[str], out: Path, 
     if not todo:
         counts["wall_s"] = time.monotonic() - started
         return ordered(), counts
+    from hil.launcher import RunSignals, Terminated
+
     bar = tqdm(total=len(points), initial=len(rows), unit="point", file=sys.stderr, dynamic_ncols=True)
     futures = {}
+    signals = RunSignals().__enter__()  # Ctrl-C is KeyboardInterrupt, SIGTERM Terminated, then neither
     try:
         from distributed import as_completed
 
@@ -264,16 +267,21 @@ def sweep(points: list[Point], scenario_path: Path, keys: list[str], out: Path, 
                 bar.write(f"failed: {point.run_dir.name}: {result['message']}", file=sys.stderr)
             write_csv(ordered(), csv_path)
             bar.update(1)
-    except KeyboardInterrupt:
-        counts["interrupted"] = True
-        bar.write("interrupted: stopping the sweep; sweep.csv keeps the points finished so far", file=sys.stderr)
+    except (KeyboardInterrupt, Terminated) as stop:
+        counts["interrupted"] = 143 if isinstance(stop, Terminated) else 130
+        bar.write(f"{'terminated' if counts['interrupted'] == 143 else 'interrupted'}: stopping the sweep; "
+                  "sweep.csv keeps the points finished so far", file=sys.stderr)
     finally:
-        bar.close()
-        if futures:
-            client.cancel(list(futures))
-        client.close()
-        if cluster is not None:
-            cluster.close()  # its worker processes end, and with them any point still running
+        signals.stopping()  # a second signal must not cut the cluster's stop short
+        try:
+            bar.close()
+            if futures:
+                client.cancel(list(futures))
+            client.close()
+            if cluster is not None:
+                cluster.close()  # its worker processes end, and with them any point still running
+        finally:
+            signals.__exit__(None, None, None)
     counts["wall_s"] = time.monotonic() - started
     return ordered(), counts
 
@@ -340,5 +348,5 @@ def run_sweep_command(args) -> int:
         print(f"wrote {out / 'sweep.csv'}; no sweep.png: no finished run has a numeric {args.metric!r}"
               + (f" (numeric columns: {', '.join(numeric)})" if numeric else ""), file=sys.stderr)
     if counts["interrupted"]:
-        return 130
+        return counts["interrupted"]
     return 1 if counts["failed"] else 0
