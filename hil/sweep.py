@@ -209,7 +209,7 @@ def _error_text(error: BaseException) -> str:
 def sweep(points: list[Point], scenario_path: Path, keys: list[str], out: Path, scheduler: str | None,
           workers: int | None, echo=print) -> tuple[list[dict], dict]:
     """Run the points not finished yet; (rows of every point, counts: skipped, ran, failed, interrupted
-    (0, or 130 for Ctrl-C, 143 for SIGTERM), run_s (sum of the runs' own times), wall_s)."""
+    (0, or 130 for Ctrl-C, 143 for SIGTERM), run_s (sum of the successful runs' own times), wall_s)."""
     from tqdm import tqdm
 
     started = time.monotonic()
@@ -257,9 +257,9 @@ def sweep(points: list[Point], scenario_path: Path, keys: list[str], out: Path, 
                 result = future.result()
             except Exception as error:  # the point raised (or its worker died): report it, go on
                 result = {"exit_code": None, "message": _error_text(error), "metrics": None, "run_s": 0.0}
-            counts["run_s"] += result["run_s"]
             if result["exit_code"] == 0:
                 counts["ran"] += 1
+                counts["run_s"] += result["run_s"]
                 rows[i] = row_of(point, out, "ok", metrics=result["metrics"])
             else:
                 counts["failed"] += 1
@@ -332,8 +332,8 @@ def run_sweep_command(args) -> int:
     except SweepError as error:
         print(f"hil sweep: {error}", file=sys.stderr)
         return 2
-    ran = counts["ran"] + counts["failed"]
-    print(f"{counts['ran']} ran, {counts['failed']} failed, {counts['skipped']} finished before, "
+    ran = counts["ran"]
+    print(f"{ran} ran, {counts['failed']} failed, {counts['skipped']} finished before, "
           f"{len(points) - len(rows)} not run; {counts['wall_s']:.1f} s"
           + (f" ({counts['run_s'] / ran:.2f} s per run in its worker)" if ran else ""))
     for row in rows:
