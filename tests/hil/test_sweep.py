@@ -120,7 +120,8 @@ def test_a_failing_point_is_reported_and_the_others_complete(tmp_path):
 
 
 @pytest.mark.processes
-def test_ctrl_c_stops_the_cluster_and_keeps_the_finished_rows(tmp_path):
+@pytest.mark.parametrize("how, code, said", [("ctrl-c", 130, "interrupted"), ("sigterm", 143, "terminated")])
+def test_ctrl_c_or_sigterm_stops_the_cluster_and_keeps_the_finished_rows(tmp_path, how, code, said):
     out = tmp_path / "sweep"
     proc = hil_popen("sweep", SCENARIO, "--set", "run.duration_ms=1000", "--grid", f"{DENSITY}=5:40:5", "--seeds", "2",
                      "--workers", "2", "--out", out, start_new_session=True)
@@ -130,14 +131,17 @@ def test_ctrl_c_stops_the_cluster_and_keeps_the_finished_rows(tmp_path):
             assert proc.poll() is None, proc.communicate()  # the header and a finished point
             assert time.monotonic() < deadline, "no point finished in 240 s"
             time.sleep(0.2)
-        os.killpg(proc.pid, signal.SIGINT)  # a terminal's Ctrl-C: the whole process group
+        if how == "ctrl-c":
+            os.killpg(proc.pid, signal.SIGINT)  # a terminal's Ctrl-C: the whole process group
+        else:
+            proc.terminate()  # SIGTERM to `hil sweep` alone
         stdout, stderr = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-    assert proc.returncode == 130, stdout + stderr
-    assert "interrupted: stopping the sweep" in stderr
+    assert proc.returncode == code, stdout + stderr
+    assert f"{said}: stopping the sweep" in stderr
     assert wait_until_gone("-s", str(proc.pid)) == []  # workers and nanny processes all ended
     assert _refused(_scheduler_port(stdout))
     rows = _rows(out)
