@@ -358,7 +358,7 @@ class StopRule:
     min_bler: float = 0.0
 
 
-def _leave_ctrl_c_to_the_parent() -> None:
+def leave_ctrl_c_to_the_parent() -> None:
     """A pool worker ignores SIGINT: the terminal's Ctrl-C reaches the whole process group, and a worker
     interrupted inside the pool's queue can leave its lock held and the parent's shutdown waiting on it
     for good (seen under load). The parent stops the pool itself, after the batches in flight."""
@@ -377,7 +377,7 @@ def sweep(
     called after every batch. Uses `workers` processes (default: every core)."""
     workers = workers or os.cpu_count() or 1
     max_batches = math.ceil(stop.max_frames / config.frames_per_batch)
-    executor = ProcessPoolExecutor(workers, initializer=_leave_ctrl_c_to_the_parent) if workers > 1 else None
+    executor = ProcessPoolExecutor(workers, initializer=leave_ctrl_c_to_the_parent) if workers > 1 else None
     try:
         for p, snr in enumerate(snrs_db):
             result = PointResult(float(snr), extra={"sci_errors": 0} if config.experiment in ("pscch", "pssch") else {})

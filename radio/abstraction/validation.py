@@ -34,7 +34,7 @@ from radio.abstraction.doppler import estimation_error_fraction, ici_power_fract
 from radio.abstraction.mutual_information import effective_sinr_db, pscch_effective_sinr_db, pssch_effective_sinr_db
 from radio.abstraction.tables import pscch_bler, pssch_bler
 from radio.channel.fading import doppler_hz
-from radio.linklevel import CARRIER_HZ, LinkConfig, genie_channel, pssch_format_of, run_batch
+from radio.linklevel import CARRIER_HZ, LinkConfig, genie_channel, leave_ctrl_c_to_the_parent, pssch_format_of, run_batch
 from radio.numerology import DATA_SYMBOLS, NUMEROLOGY_20MHZ, SUBCARRIERS_PER_RB
 from radio.sidelink.pool import SubchannelConfig
 from radio.sidelink.pscch import PSCCH_SUBCARRIERS
@@ -124,7 +124,7 @@ def record_frames(config: LinkConfig, snrs_db, frames: int, seed: int = 1, worke
     if workers <= 1:
         parts = [_frame_worker(*job) for job in jobs]
     else:
-        with ProcessPoolExecutor(workers) as executor:
+        with ProcessPoolExecutor(workers, initializer=leave_ctrl_c_to_the_parent) as executor:
             parts = list(executor.map(_frame_worker, *zip(*jobs)))
     return [r for part in parts for r in part]
 
