@@ -307,6 +307,7 @@ class VehicleConfig:
     processing_latency_ms: int = 0  # the paper's timing misalignment: packets built this late
     traffic: TrafficConfig | None = None  # None: the scenario's [traffic]
     controller: str = "none"  # none, or gap_keeping ([control]) when a world moves the vehicles
+    depart_ms: int = 0  # SUMO: enters the road at this subframe (its platoon placement), absent before
 
     def position_at(self, subframe: int) -> tuple[float, float, float]:
         """Position (m) at the start of a subframe, moving at constant velocity (no bridge)."""
@@ -325,6 +326,7 @@ class VehicleConfig:
         _require(abs(self.cfo_ppm) <= 10, f"{at}.cfo_ppm", "must be within +-10 ppm")
         _require(0 <= self.processing_latency_ms <= 100, f"{at}.processing_latency_ms", "must be in 0..100")
         _require(self.controller in ("none", "gap_keeping"), f"{at}.controller", "must be 'none' or 'gap_keeping'")
+        _require(0 <= self.depart_ms <= 86_400_000, f"{at}.depart_ms", "must be in 0..86400000 (a day)")
 
 
 @dataclass(frozen=True)
@@ -357,6 +359,9 @@ class Scenario:
         world = self.world
         _require(self.highway.density_veh_per_km == 0 or world.kind == "none", "highway.density_veh_per_km",
                  "the generated road moves its vehicles at constant velocity: world.kind must be 'none'")
+        for i, v in enumerate(self.vehicles):
+            _require(v.depart_ms == 0 or world.kind == "sumo", f"vehicles[{i}].depart_ms",
+                     "a later departure needs world.kind = 'sumo' (a trace gives its own presence)")
         if world.kind == "none":
             _require(not self.platoons, "platoons", "need a world (world.kind = 'sumo' or 'kinematics')")
             for i, v in enumerate(self.vehicles):
@@ -508,6 +513,8 @@ class Scenario:
         vehicles = []
         for v in self.vehicles:
             front, profile, placement = by_id[v.id]
+            if v.depart_ms:
+                placement = dataclasses.replace(placement, depart_ms=v.depart_ms)
             vehicles.append(VehicleSpec(vehicle=v.id, accel_limits_mps2=world.accel_limits_mps2, profile=profile,
                                         front=front, placement=placement, position_m=v.position_m,
                                         velocity_mps=v.velocity_mps))

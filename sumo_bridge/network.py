@@ -70,14 +70,15 @@ def build_highway(out_dir: Path, length_m: float, lanes_per_direction: int, two_
 
 @dataclass(frozen=True)
 class Placement:
-    """Where one vehicle enters at time 0: its route, front-bumper position along the first edge
-    (m), lane index and speed."""
+    """Where and when one vehicle enters: its route, front-bumper position along the first edge (m),
+    lane index, speed, and its departure (ms; 0: at the start, SUMO's first step)."""
 
     vehicle: int
     edges: tuple[str, ...]
     depart_pos_m: float
     lane: int
     speed_mps: float
+    depart_ms: int = 0
 
 
 def sumo_id(vehicle: int) -> str:
@@ -86,7 +87,8 @@ def sumo_id(vehicle: int) -> str:
 
 def write_routes(path: Path, placements: list[Placement], vehicle_length_m: float) -> Path:
     """A route file with one vType (the paper's 5 m car, minGap 0 so SUMO's gaps are bumper to
-    bumper) and every placed vehicle departing at 0 s."""
+    bumper) and every placed vehicle departing at its depart_ms (in SUMO's seconds, exact at the 1 ms step).
+    Vehicles are written in departure order: SUMO wants a route file sorted by depart time."""
     routes: dict[tuple[str, ...], str] = {}
     for p in placements:
         routes.setdefault(p.edges, f"route{len(routes)}")
@@ -94,8 +96,9 @@ def write_routes(path: Path, placements: list[Placement], vehicle_length_m: floa
              f'  <vType id="platoon_car" length="{vehicle_length_m}" minGap="0" accel="10" decel="10" '
              'emergencyDecel="20" sigma="0" speedDev="0"/>']
     lines += [f'  <route id="{name}" edges={quoteattr(" ".join(edges))}/>' for edges, name in routes.items()]
-    for p in placements:
-        lines.append(f'  <vehicle id="{sumo_id(p.vehicle)}" type="platoon_car" route="{routes[p.edges]}" depart="0" '
+    for p in sorted(placements, key=lambda p: p.depart_ms):  # stable: equal departures keep their order
+        depart = "0" if not p.depart_ms else f"{p.depart_ms / 1000:.3f}"
+        lines.append(f'  <vehicle id="{sumo_id(p.vehicle)}" type="platoon_car" route="{routes[p.edges]}" depart="{depart}" '
                      f'departPos="{p.depart_pos_m:.6f}" departLane="{p.lane}" departSpeed="{p.speed_mps:.6f}" '
                      'insertionChecks="none"/>')
     lines.append('</routes>')

@@ -21,8 +21,13 @@ Bridge -> peers, on a PUB socket (one send reaches every vehicle and the emulato
   lane          <i4 N    lane index (0 = rightmost), -1 where there are no lanes
   gap_m         <f8 N    bumper-to-bumper gap to the vehicle in front, NaN if none
   front         <i4 N    id of the vehicle in front, -1 if none
+  present       u1 N     1: the vehicle is on the road in subframe k, 0: not (not yet
+                         departed, or arrived); any other byte is rejected
   collisions    list     [[id, id], ...] collisions SUMO reported in this step
   ============  =======  ==============================================================
+
+  A vehicle off the road keeps its row (arrays stay full length, scenario order); its position and
+  velocity are finite placeholders (where it was last, or zeros before it entered) that nobody uses.
 
 - `end`: the run is over (`k` steps done, `reason`).
 
@@ -48,7 +53,7 @@ import numpy as np
 
 from radio.iq.frontend import spin_until_readable
 
-VERSION = 1
+VERSION = 2  # 2: the `present` mask (vehicles entering and leaving the road)
 # zmq.MAXMSGSIZE of the sockets: a peer's ready/command is under 100 bytes; a state is ~100 bytes per
 # vehicle (STATE_ARRAYS) plus its collision pairs, so MAX_STATE_BYTES covers 1,024 vehicles (the
 # scenario limit) with every one of them in a collision. zmq drops a connection whose peer sends more.
@@ -56,11 +61,23 @@ MAX_PEER_MESSAGE_BYTES = 4096
 MAX_STATE_BYTES = 1 << 20
 _I4 = np.dtype("<i4")
 _F8 = np.dtype("<f8")
+_U1 = np.dtype("u1")
 # name -> (dtype, values per vehicle)
 STATE_ARRAYS = {
     "ids": (_I4, 1), "position_m": (_F8, 3), "velocity_mps": (_F8, 3), "speed_mps": (_F8, 1),
     "accel_mps2": (_F8, 1), "heading_rad": (_F8, 1), "lane": (_I4, 1), "gap_m": (_F8, 1), "front": (_I4, 1),
+    "present": (_U1, 1),
 }
+_ALL_PRESENT: dict[int, np.ndarray] = {}  # N -> a read-only all-True mask, shared by every such state
+
+
+def all_present(n: int) -> np.ndarray:
+    """A read-only mask of n vehicles all on the road (one object per n: `is` tells a state unchanged)."""
+    mask = _ALL_PRESENT.get(n)
+    if mask is None:
+        mask = _ALL_PRESENT[n] = np.ones(n, bool)
+        mask.flags.writeable = False
+    return mask
 
 
 class ProtocolError(ValueError):
@@ -88,6 +105,11 @@ class WorldState:
     gap_m: np.ndarray
     front: np.ndarray
     collisions: tuple[tuple[int, int], ...] = ()
+    present: np.ndarray | None = None  # bool (N,): on the road in subframe k; None: every vehicle (all_present)
+
+    def __post_init__(self) -> None:
+        if self.present is None:
+            self.present = all_present(len(self.ids))
 
     def index(self, vehicle: int) -> int:
         """Row of a vehicle id (ProtocolError if the state has no such vehicle)."""
@@ -178,6 +200,10 @@ def state_from_message(message: dict, sender: str | None = "the bridge") -> Worl
             raise ProtocolError(f"expected {n * width} {dtype} values as bytes", field=name, sender=sender)
         array = np.frombuffer(raw, dtype=dtype)
         arrays[name] = array.reshape(n, 3) if width == 3 else array
+    present = arrays["present"]
+    if n and present.max() > 1:
+        raise ProtocolError(f"expected 0 or 1 per vehicle, got {present.max()}", field="present", sender=sender)
+    arrays["present"] = all_present(n) if present.all() else present.view(bool)
     collisions = message.get("collisions", [])
     if not isinstance(collisions, list) or not all(isinstance(c, list) and len(c) == 2 for c in collisions):
         raise ProtocolError("expected a list of id pairs", field="collisions", sender=sender)

@@ -63,6 +63,17 @@ class SumoWorld:
         self._label = None
         self.traci_port: int | None = None  # the TraCI port of a SUMO we started
         self.k = 0
+        # Presence (protocol `present`): rows on the road now, in scenario order, and their SUMO ids.
+        self._row_of_sid = {s: i for i, s in enumerate(self._sid)}
+        self._depart_ms = [v.placement.depart_ms if isinstance(v.placement, Placement) else None
+                           for v in spec.vehicles]
+        self._present = np.zeros(len(self.ids), bool)
+        self._rows = np.zeros(0, np.int64)
+        self._present_sid: list[str] = []
+        self._entered = np.zeros(0, np.int64)  # rows that entered in the last step (their accel is 0)
+        self._gone: set[int] = set()  # vehicles that arrived (SUMO removed them)
+        self._position = np.zeros((len(self.ids), 3))  # last known positions: an absent vehicle's placeholder
+        self._heading = np.zeros(len(self.ids))
 
     # -- starting -----------------------------------------------------------------------------------
     def _inputs(self) -> list[str]:
@@ -93,7 +104,7 @@ class SumoWorld:
                 "--seed", str(self.spec.seed), "--no-step-log", "true", *self.spec.extra_sumo_args]
 
     def start(self) -> WorldState:
-        """Load SUMO, insert the platoons (SUMO's first step), hand the vehicles to the bridge."""
+        """Load SUMO, insert the vehicles departing at 0 (SUMO's first step), hand them to the bridge."""
         spec = self.spec
         self.work_dir.mkdir(parents=True, exist_ok=True)
         if (spec.net_file or spec.route_file or spec.sumocfg_file) and not spec.traci_host:
@@ -126,19 +137,41 @@ class SumoWorld:
         except Exception as exc:  # libsumo.TraCIException, traci.FatalTraCIError: SUMO's message
             self.close()
             raise SumoError(f"SUMO: {_message(exc)}") from None
-        present = set(self._sim.vehicle.getIDList())
-        missing = [v for v, s in zip(self.ids, self._sid) if s not in present]
-        if missing:
-            self.close()
-            raise SumoError(f"SUMO did not insert vehicle(s) {missing}: check the placements against the network")
-        for s in self._sid:
+        self._update_presence(set(self._sim.vehicle.getIDList()), ())
+        return self._read()
+
+    def _update_presence(self, departed, arrived) -> None:
+        """Take the step's departed and arrived SUMO ids: a departed vehicle of ours gets speed mode and
+        lane-change mode 0 (the bridge alone drives it from now on) and, over TraCI, its subscription; a
+        vehicle due by now (its depart_ms) that SUMO did not insert is an error."""
+        rows = self._row_of_sid
+        entered = [rows[s] for s in departed if s in rows]
+        left = [rows[s] for s in arrived if s in rows]
+        for row in entered:
+            s = self._sid[row]
             self._sim.vehicle.setSpeedMode(s, 0)
             self._sim.vehicle.setLaneChangeMode(s, 0)
             if not self._getters:  # TraCI
                 # Over TraCI one subscription answer per step beats six round trips per vehicle; in
                 # libsumo direct calls are cheaper than building the subscription maps.
                 self._sim.vehicle.subscribe(s, _READ)
-        return self._read()
+        if entered or left:
+            present = self._present.copy()
+            present[entered] = True
+            present[left] = False
+            present.flags.writeable = False
+            self._present = present
+            self._entered = np.array(entered, np.int64)
+            self._rows = np.flatnonzero(present)
+            self._present_sid = [self._sid[r] for r in self._rows.tolist()]
+            self._last_lanes = None  # a new set of vehicles: every lane id is read again
+        self._gone.update(self.ids[r] for r in left)
+        due = [v for v, d, here in zip(self.ids, self._depart_ms, self._present.tolist())
+               if d is not None and d <= self.k and not here and v not in self._gone]
+        if due:
+            self.close()
+            raise SumoError(f"SUMO did not insert vehicle(s) {due} at their departure: check the placements "
+                            "against the network")
 
     def _check_not_listening(self) -> None:
         """SUMO's TraCI server binds every interface (INADDR_ANY is hard-coded in its
@@ -180,13 +213,20 @@ class SumoWorld:
         np.clip(accel, self._low, self._high, out=accel)
         speeds = np.maximum(self._speed + accel * STEP_S, 0.0)
         set_speed = self._set_speed or self._sim.vehicle.setSpeed
+        simulation = self._sim.simulation
         try:
-            for s, v in zip(self._sid, speeds.tolist()):
+            # Only vehicles on the road: one not yet departed or already arrived is unknown to SUMO.
+            for s, v in zip(self._present_sid, speeds[self._rows].tolist() if self._rows.size < speeds.size
+                            else speeds.tolist()):
                 set_speed(s, v)
             self._sim.simulationStep()
+            departed, arrived = simulation.getDepartedIDList(), simulation.getArrivedIDList()
         except Exception as exc:
             raise SumoError(f"SUMO at step {self.k + 1}: {_message(exc)}") from None
         self.k += 1
+        self._entered = self._entered[:0]
+        if departed or arrived:
+            self._update_presence(departed, arrived)
         return self._read()
 
     def _fetch(self) -> list[list]:
@@ -195,7 +235,7 @@ class SumoWorld:
         try:
             if self._getters:  # libsumo
                 position, speed, angle, lane_id, lane_pos = self._getters
-                sid = self._sid
+                sid = self._present_sid
                 columns = [list(map(position, sid)), list(map(speed, sid)), list(map(angle, sid)), None,
                            list(map(lane_pos, sid))]
                 # Lane changes are off, so a vehicle is on a new lane exactly when its lane position
@@ -209,40 +249,61 @@ class SumoWorld:
                 self._last_lanes = (columns[3], columns[4])
                 return columns
             results = vehicle.getAllSubscriptionResults()
-            return [[results[s][var] for s in self._sid] for var in _READ]
+            return [[results[s][var] for s in self._present_sid] for var in _READ]
         except Exception as exc:  # KeyError (TraCI) or SUMO's own, e.g. a vehicle that left
             present = set(vehicle.getIDList())
-            gone = [v for v, s in zip(self.ids, self._sid) if s not in present]
+            gone = [self.ids[r] for r, s in zip(self._rows.tolist(), self._present_sid) if s not in present]
             if gone:
                 raise SumoError(f"vehicle(s) {gone} left the network at step {self.k}") from None
             raise SumoError(f"SUMO at step {self.k}: {_message(exc)}") from None
 
     def _read(self) -> WorldState:
+        """The state of the vehicles on the road, in their rows; an absent vehicle's row keeps where it
+        was last (zeros before it entered), at rest, lane -1, no gap, no front: placeholders nobody uses."""
         position, speed, angle, lane_ids, lane_pos = self._fetch()
-        n = len(speed)
-        position = np.fromiter(chain.from_iterable(position), float, 3 * n).reshape(n, 3)
+        m = len(speed)
+        n = len(self.ids)
+        everyone = m == n
+        ids = self._ids if everyone else self._ids[self._rows]
+        position = np.fromiter(chain.from_iterable(position), float, 3 * m).reshape(m, 3)
         speed = np.array(speed, dtype=float)
         heading = np.radians(90.0 - np.array(angle, dtype=float))  # SUMO: 0 = north, clockwise
         lanes = self._lane_index
         for lane_id in lane_ids:
             if lane_id not in lanes:
                 lanes[lane_id] = (len(lanes), int(lane_id.rpartition("_")[2]))  # (key, index within its edge)
-        keys, lane = np.array([lanes[i] for i in lane_ids], dtype=np.int32).T
+        keys, lane = np.array([lanes[i] for i in lane_ids], dtype=np.int32).reshape(m, 2).T
         lane_pos = np.array(lane_pos, dtype=float)
         # Sort by (lane, position along it); each vehicle's front is the next one in its lane.
         order = np.lexsort((lane_pos, keys))
         behind, ahead = order[:-1], order[1:]
         same = keys[behind] == keys[ahead]
         behind, ahead = behind[same], ahead[same]
-        gap = np.full(n, math.nan)
+        gap = np.full(m, math.nan)
         gap[behind] = lane_pos[ahead] - self.spec.vehicle_length_m - lane_pos[behind]
-        front = np.full(n, -1, dtype=np.int32)
-        front[behind] = self._ids[ahead]
+        front = np.full(m, -1, dtype=np.int32)
+        front[behind] = ids[ahead]
+        if everyone:
+            self._position, self._heading = position, heading  # the last known, should one leave
+        else:  # the rows of the vehicles on the road, placeholders in the others (copies: states are shared)
+            rows = self._rows
+            self._position, self._heading = self._position.copy(), self._heading.copy()
+            self._position[rows] = position
+            self._heading[rows] = heading
+            position, heading = self._position, self._heading
+            full = np.zeros(n)
+            full[rows] = speed
+            speed = full
+            lane, gap, front = _scatter(rows, n, lane, -1), _scatter(rows, n, gap, math.nan), _scatter(rows, n, front, -1)
         collisions = ()
         if self._sim.simulation.getCollidingVehiclesNumber():
             collisions = tuple((_vehicle(c.collider), _vehicle(c.victim)) for c in self._sim.simulation.getCollisions())
         # SUMO's own getAcceleration is this same difference of its speeds over the step (one read less)
         accel = (speed - self._speed) / STEP_S if self.k else np.zeros(n)
+        if self._entered.size:
+            accel[self._entered] = 0.0  # inserted this step at its depart speed: no step behind it
+        if not everyone:
+            accel[~self._present] = 0.0
         self._speed = speed
         velocity = np.zeros((n, 3))
         velocity[:, 0] = speed * np.cos(heading)
@@ -251,6 +312,7 @@ class SumoWorld:
             k=self.k, ids=self._ids, position_m=position, velocity_mps=velocity,
             speed_mps=speed, accel_mps2=accel,
             heading_rad=heading, lane=lane, gap_m=gap, front=front, collisions=collisions,
+            present=self._present,
         )
         return state
 
@@ -261,6 +323,13 @@ class SumoWorld:
             except Exception:  # SUMO already gone (killed, GUI closed): nothing left to release
                 pass
             self._sim = None
+
+
+def _scatter(rows: np.ndarray, n: int, values: np.ndarray, fill) -> np.ndarray:
+    """values in `rows` of an n-long array of `fill`."""
+    out = np.full(n, fill, dtype=values.dtype)
+    out[rows] = values
+    return out
 
 
 def _free_loopback_port() -> int:

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from radio.iq import Expectation, IqFormatError, IqHeader, decode, encode
 from radio.iq.native import StaleSubframeError
 from radio.iq.raw import decode_raw
-from sumo_bridge.protocol import (STATE_ARRAYS, Command, ProtocolError, WorldState, command_from_message, decode as bridge_decode,
+from sumo_bridge.protocol import (STATE_ARRAYS, VERSION as BRIDGE_VERSION, Command, ProtocolError, WorldState, command_from_message, decode as bridge_decode,
                                   encode_command, encode_state, state_from_message)
 
 FUZZ = settings(max_examples=300, derandomize=True, deadline=None, database=None,
@@ -95,13 +95,13 @@ def test_bridge_decode_returns_a_map_of_a_known_type_or_a_protocol_error(data):
         message = bridge_decode(data, "peer X")
     except ProtocolError:
         return
-    assert isinstance(message, dict) and message["v"] == 1
+    assert isinstance(message, dict) and message["v"] == BRIDGE_VERSION
     assert message["type"] in ("sync", "ready", "state", "end", "command", "error")
 
 
 @st.composite
 def commands(draw):
-    message = {"v": 1, "type": "command", "k": 0, "vehicle": 2, "accel_mps2": 1.0}
+    message = {"v": BRIDGE_VERSION, "type": "command", "k": 0, "vehicle": 2, "accel_mps2": 1.0}
     for key in draw(st.lists(st.sampled_from(("type", "k", "vehicle", "accel_mps2")), max_size=3)):
         message[key] = draw(values)
     return message
@@ -133,7 +133,7 @@ def _state(n):
 
 
 @FUZZ
-@given(st.integers(0, 4), st.lists(st.sampled_from(("k", "ids", "position_m", "gap_m", "front", "collisions")),
+@given(st.integers(0, 4), st.lists(st.sampled_from(("k", "ids", "position_m", "gap_m", "front", "present", "collisions")),
                                    max_size=3), st.data())
 def test_states_are_valid_or_rejected_naming_the_field(n, mutated, data):
     message = msgpack.unpackb(encode_state(_state(n)))

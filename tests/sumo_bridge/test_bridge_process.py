@@ -13,7 +13,7 @@ import pytest
 from conftest import hil, hil_popen, hil_run, vehicle_pid, wait_for_file, wait_until_gone
 
 from hil.launcher import free_tcp_address
-from sumo_bridge.protocol import BridgePeer, ProtocolError
+from sumo_bridge.protocol import VERSION, BridgePeer, ProtocolError
 
 pytestmark = pytest.mark.processes
 SUMO_PLATOON = """
@@ -135,7 +135,7 @@ def test_bad_commands_are_rejected_and_a_silent_vehicle_ends_the_run(bridge_proc
     stranger = context.socket(zmq.DEALER)
     stranger.setsockopt(zmq.ROUTING_ID, b"node-9")
     stranger.connect(command_address)
-    stranger.send(msgpack.packb({"v": 1, "type": "command", "k": 0, "vehicle": 9, "accel_mps2": 0.0}))
+    stranger.send(msgpack.packb({"v": VERSION, "type": "command", "k": 0, "vehicle": 9, "accel_mps2": 0.0}))
     assert stranger.poll(10_000)
     reply = msgpack.unpackb(stranger.recv())
     assert reply["type"] == "error" and reply["field"] == "routing_id"
@@ -282,7 +282,7 @@ def test_commands_the_vehicle_cannot_take_are_errors_not_the_end_of_the_run(brid
     follower.command(0, 2, (1.0, 0.0, 0.0))
     with pytest.raises(ProtocolError, match="SUMO takes one longitudinal acceleration"):
         follower.state(1, 10)
-    follower._dealer.send(msgpack.packb({"v": 1, "type": "command", "k": 0, "vehicle": 2, "accel_mps2": [1.0]}))
+    follower._dealer.send(msgpack.packb({"v": VERSION, "type": "command", "k": 0, "vehicle": 2, "accel_mps2": [1.0]}))
     with pytest.raises(ProtocolError, match="a number, three numbers or nil"):
         follower.state(1, 10)
     follower.command(0, 2, 1.0)

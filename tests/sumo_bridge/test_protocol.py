@@ -5,7 +5,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from sumo_bridge.protocol import (Command, ProtocolError, WorldState, command_from_message, decode, encode_command,
+from sumo_bridge.protocol import (VERSION, Command, ProtocolError, WorldState, command_from_message, decode, encode_command,
                                   encode_state, state_from_message)
 
 LIMITS = {1: (-2.94, 4.0), 2: (-2.94, 4.0)}
@@ -34,7 +34,7 @@ def test_command_round_trip(accel):
 
 
 def _raw(**fields):
-    return msgpack.packb({"v": 1, "type": "command", "k": 3, "vehicle": 1, "accel_mps2": 0.0, **fields})
+    return msgpack.packb({"v": VERSION, "type": "command", "k": 3, "vehicle": 1, "accel_mps2": 0.0, **fields})
 
 
 @pytest.mark.parametrize("fields, field", [
@@ -46,7 +46,8 @@ def _raw(**fields):
     ({"accel_mps2": [1.0, 2.0]}, "accel_mps2"),
     ({"vehicle": 9}, "vehicle"),
     ({"k": 1.5}, "k"),
-    ({"v": 2}, "v"),
+    ({"v": VERSION - 1}, "v"),  # the previous version (no `present` mask)
+    ({"v": VERSION + 1}, "v"),
     ({"type": "teleport"}, "type"),
 ])
 def test_bad_commands_are_rejected_naming_the_field(fields, field):
@@ -67,3 +68,30 @@ def test_truncated_state_arrays_are_rejected():
     with pytest.raises(ProtocolError) as error:
         state_from_message(message)
     assert error.value.field == "gap_m"
+
+
+def test_presence_mask_round_trips_and_defaults_to_everyone():
+    state = _state(4)
+    assert state.present.all() and state.present.shape == (4,)
+    back = state_from_message(decode(encode_state(state)))
+    assert back.present.dtype == bool and back.present.all()
+    state.present = np.array([True, False, True, False])
+    back = state_from_message(decode(encode_state(state)))
+    np.testing.assert_array_equal(back.present, [True, False, True, False])
+
+
+@pytest.mark.parametrize("raw", [bytes([1, 2, 1]), bytes([1, 1]), b"", 3])
+def test_a_malformed_presence_mask_is_rejected_naming_it(raw):
+    message = decode(encode_state(_state(3)))
+    message["present"] = raw
+    with pytest.raises(ProtocolError) as error:
+        state_from_message(message)
+    assert error.value.field == "present"
+
+
+def test_a_state_without_presence_is_rejected_naming_it():
+    message = decode(encode_state(_state(3)))
+    del message["present"]
+    with pytest.raises(ProtocolError) as error:
+        state_from_message(message)
+    assert error.value.field == "present"
