@@ -134,7 +134,7 @@ class WorldConfig:
     or the SUMO-free 3-D kinematic world. Paper §4 defaults: 1500 m two-way highway, two lanes per
     direction, 5 m vehicles, accelerations in [-2.94, 4] m/s^2."""
 
-    kind: str = "none"  # none, sumo, kinematics
+    kind: str = "none"  # none, sumo, kinematics, trace
     interface: str = "libsumo"  # libsumo (in-process) or traci (sumo-gui, a remote SUMO)
     gui: bool = False  # sumo-gui through TraCI (needs a display)
     traci_host: str = ""  # attach to a SUMO already running there (started with --remote-port)
@@ -149,10 +149,14 @@ class WorldConfig:
     accel_limits_mps2: tuple[float, float] = (-2.94, 4.0)
     trajectory_every_ms: int = 10
     control_period_ms: int = 10  # vehicles command an acceleration every this many steps (held between)
+    trace_file: str = ""  # kind "trace": t_ms,vehicle,x_m,y_m,z_m rows (sumo_bridge.trace; relative to the scenario)
 
     def _validate(self, at: str) -> None:
         _require(1 <= self.control_period_ms <= 1000, f"{at}.control_period_ms", "must be in 1..1000")
-        _require(self.kind in ("none", "sumo", "kinematics"), f"{at}.kind", "must be 'none', 'sumo' or 'kinematics'")
+        _require(self.kind in ("none", "sumo", "kinematics", "trace"), f"{at}.kind",
+                 "must be 'none', 'sumo', 'kinematics' or 'trace'")
+        _require(bool(self.trace_file) == (self.kind == "trace"), f"{at}.trace_file",
+                 "a trace world needs its trace_file" if self.kind == "trace" else "only a trace world reads a trace_file")
         _require(self.interface in ("libsumo", "traci"), f"{at}.interface", "must be 'libsumo' or 'traci'")
         _require(not self.traci_host or self.interface == "traci", f"{at}.traci_host", "needs interface = 'traci'")
         _require(0 < self.traci_port < 65536, f"{at}.traci_port", "must be a TCP port")
@@ -162,7 +166,7 @@ class WorldConfig:
         low, high = self.accel_limits_mps2
         _require(low < 0 < high, f"{at}.accel_limits_mps2", "must be [low, high] with low < 0 < high")
         _require(self.trajectory_every_ms >= 1, f"{at}.trajectory_every_ms", "must be at least 1")
-        for name in ("net_file", "route_file", "sumocfg_file"):
+        for name in ("net_file", "route_file", "sumocfg_file", "trace_file"):
             path = getattr(self, name)
             _require(not path or Path(path).is_file(), f"{at}.{name}", f"no such file: {path}")
         _require(not (self.sumocfg_file and self.net_file), f"{at}.sumocfg_file", "give a sumocfg_file or a net_file, not both")
@@ -362,6 +366,9 @@ class Scenario:
         for i, v in enumerate(self.vehicles):
             _require(v.depart_ms == 0 or world.kind == "sumo", f"vehicles[{i}].depart_ms",
                      "a later departure needs world.kind = 'sumo' (a trace gives its own presence)")
+        if world.kind == "trace":
+            self._validate_trace()
+            return
         if world.kind == "none":
             _require(not self.platoons, "platoons", "need a world (world.kind = 'sumo' or 'kinematics')")
             for i, v in enumerate(self.vehicles):
@@ -396,6 +403,20 @@ class Scenario:
                          f"beyond the {world.length_m:g} m road")
                 _require(tail >= 0, f"{at_p}.leader_start_m",
                          f"too small: the platoon's last vehicle would start {-tail:.1f} m before the road begins")
+
+    def _validate_trace(self) -> None:
+        """A trace moves every vehicle itself: no platoons, controllers or application, and a file that
+        reads as a trace of these vehicles (sumo_bridge.trace names the line and column)."""
+        from sumo_bridge.trace import Trace
+
+        _require(not self.platoons, "platoons", "a trace world moves the vehicles itself: no platoons")
+        for i, v in enumerate(self.vehicles):
+            _require(v.controller == "none", f"vehicles[{i}].controller", "a trace vehicle is not commanded")
+        _require(self.app.mode == "none", "app.mode", "the platoon application needs world.kind = 'sumo'")
+        try:
+            Trace(self.world.trace_file, [v.id for v in self.vehicles])
+        except ValueError as error:
+            raise ScenarioError(f"world.trace_file: {error}") from None
 
     def _validate_traffic(self) -> None:
         """Every vehicle's traffic fits the pool: its subchannel exists and its payload (every size of
@@ -512,7 +533,7 @@ class Scenario:
                 front = v
         vehicles = []
         for v in self.vehicles:
-            front, profile, placement = by_id[v.id]
+            front, profile, placement = by_id.get(v.id, (-1, None, None))  # a trace: no platoons
             if v.depart_ms:
                 placement = dataclasses.replace(placement, depart_ms=v.depart_ms)
             vehicles.append(VehicleSpec(vehicle=v.id, accel_limits_mps2=world.accel_limits_mps2, profile=profile,
@@ -523,7 +544,7 @@ class Scenario:
                          gui=world.gui, traci_host=world.traci_host, traci_port=world.traci_port,
                          length_m=world.length_m, lanes_per_direction=world.lanes_per_direction,
                          two_way=world.two_way, net_file=world.net_file, route_file=world.route_file,
-                         sumocfg_file=world.sumocfg_file)
+                         sumocfg_file=world.sumocfg_file, trace_file=world.trace_file)
 
     def spin_wait_s(self) -> float:
         """How long a process spins (radio.iq.spin_until_readable) before it blocks: run.wait resolved.
@@ -727,7 +748,7 @@ def load(source: str | Path | dict, overrides: list[str] = ()) -> Scenario:
         document.setdefault("name", re.sub(r"[^A-Za-z0-9._-]", "_", path.stem).lstrip(".")[:MAX_NAME_CHARS] or "scenario")
         world = document.get("world")
         if isinstance(world, dict):  # SUMO files are named relative to the scenario file
-            for name in ("net_file", "route_file", "sumocfg_file"):
+            for name in ("net_file", "route_file", "sumocfg_file", "trace_file"):
                 if isinstance(world.get(name), str) and world[name] and not Path(world[name]).is_absolute():
                     world[name] = str(path.parent / world[name])
     for text in overrides:

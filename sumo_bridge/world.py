@@ -1,5 +1,6 @@
 """What the bridge drives: a world of vehicles advanced 1 ms per step, SUMO or kinematic, behind one
-small interface (`World`), so the bridge's process loop cannot tell which it has.
+small interface (`World`), so the bridge's process loop cannot tell which it has; or a recorded trace
+(sumo_bridge.trace), which moves vehicles but takes no commands.
 
 A step applies one acceleration per vehicle (a leader's from its profile, a follower's from its last
 command, held until the next one: zero-order hold), advances 1 ms, and returns the new state.
@@ -35,7 +36,7 @@ class VehicleSpec:
 class WorldSpec:
     """The whole world the bridge runs, derived from a scenario by the launcher."""
 
-    kind: str  # "sumo" or "kinematics"
+    kind: str  # "sumo", "kinematics" or "trace"
     vehicles: tuple[VehicleSpec, ...]
     seed: int = 1
     vehicle_length_m: float = 5.0
@@ -50,6 +51,7 @@ class WorldSpec:
     route_file: str = ""
     sumocfg_file: str = ""
     extra_sumo_args: tuple[str, ...] = field(default=())
+    trace_file: str = ""  # kind "trace": the CSV of positions (sumo_bridge.trace)
 
     @property
     def ids(self) -> tuple[int, ...]:
@@ -57,7 +59,9 @@ class WorldSpec:
 
 
 class World(Protocol):
-    """A world the bridge can step (SumoWorld, KinematicWorld)."""
+    """A world the bridge can step (SumoWorld, KinematicWorld, TraceWorld). Its states' `present` mask
+    says which vehicles are on the road (protocol); one that does not move vehicles in and out keeps
+    every vehicle present."""
 
     spec: WorldSpec
 
@@ -81,4 +85,8 @@ def make_world(spec: WorldSpec, work_dir: Path) -> World:
         from sumo_bridge.kinematics import KinematicWorld
 
         return KinematicWorld(spec)
-    raise ValueError(f"world kind {spec.kind!r}: expected 'sumo' or 'kinematics'")
+    if spec.kind == "trace":
+        from sumo_bridge.trace import TraceWorld
+
+        return TraceWorld(spec)
+    raise ValueError(f"world kind {spec.kind!r}: expected 'sumo', 'kinematics' or 'trace'")
