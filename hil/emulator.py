@@ -249,6 +249,8 @@ class EmulatorCore:
         # The two answers without samples are the same every subframe (Reception is frozen).
         self._idle = Reception(None, idle=True, half_duplex=False, noise_power_dbm=self.noise_power_dbm)
         self._half_duplex = Reception(None, idle=False, half_duplex=True, noise_power_dbm=self.noise_power_dbm)
+        # A vehicle off the road (the bridge's `present`) gets this: nothing heard, and it does not sense it.
+        self._off_road = Reception(None, idle=False, half_duplex=False, noise_power_dbm=self.noise_power_dbm)
         self._noise_scale = np.float32(math.sqrt(self.scene.noise_mw / 2.0))
         self._noise_bank: np.ndarray | None = None  # drawn by prepare(), or on first use
         self.last_active_links = 0
@@ -337,15 +339,17 @@ class EmulatorCore:
         return acc
 
     # -- one subframe -------------------------------------------------------------------------------
-    def step(self, subframe: int, transmissions: dict, positions, velocities=None) -> dict[int, Reception]:
+    def step(self, subframe: int, transmissions: dict, positions, velocities=None, present=None) -> dict[int, Reception]:
         """Every vehicle's Reception of subframe k, given {node id: (samples | None, tx_power_dbm)} and positions.
 
         positions (and velocities, used only by the first call, for the fading Doppler) are (N, 3) in
         metres (m/s), rows in scenario vehicle order. Vehicles missing from `transmissions` are silent.
+        present (bool (N,), None: all): the vehicles on the road; one off it is neither heard (a TX from
+        it is muted and kept in last_rejected as "off_road") nor hears anything (radio.channel.scene).
         """
-        return dict(self.receptions(subframe, transmissions, positions, velocities))
+        return dict(self.receptions(subframe, transmissions, positions, velocities, present))
 
-    def receptions(self, subframe: int, transmissions: dict, positions, velocities=None):
+    def receptions(self, subframe: int, transmissions: dict, positions, velocities=None, present=None):
         """`step` as a generator of (node id, Reception), each receiver's as soon as it is computed.
 
         The process sends each RX_k the moment it is ready, so the first receivers decode while the
@@ -357,21 +361,41 @@ class EmulatorCore:
         subframe = int(subframe)
         scene = self.scene
         pos = scene.check_positions(positions)
-        scene.observe_velocities(velocities)
+        scene.observe_velocities(velocities, present)
         self.last_rejected = []
         on_air = self._on_air(transmissions)
+        off_road = ()
+        if present is not None and not np.all(present):
+            off_road = np.flatnonzero(~np.asarray(present, bool)).tolist()
+            for t in on_air:
+                if not present[t[0]]:  # its vehicle process disagrees with the bridge: nobody hears it
+                    self.last_rejected.append((self.ids[t[0]], "off_road", "a TX while off the road"))
+            on_air = [t for t in on_air if present[t[0]]]
         self.last_transmitters = len(on_air)
         self.last_active_links = 0
         transmitting = [t[0] for t in on_air]
-        receivers = scene.receivers(transmitting)
+        receivers = scene.receivers(transmitting, present)
         radiating = [t for t in on_air if t[1] is not None]
+        if off_road:
+            return self._off_road_first(off_road, self._answers(subframe, transmitting, receivers, None if (
+                not radiating or not receivers.size) else self._links(pos, radiating, receivers)))
         if not radiating or not receivers.size:
             return self._answers(subframe, transmitting, receivers)
+        return self._answers(subframe, transmitting, receivers, self._links(pos, radiating, receivers))
+
+    def _links(self, pos, radiating, receivers):
+        """(radiating, mean power, amplitude gain, delay in samples) of every (T, R) link: from the
+        samples' own level to the received level."""
+        scene = self.scene
         budget = scene.budget(pos, [t[0] for t in radiating], receivers, [t[2] for t in radiating])
-        # Per link (T, R): amplitude from the samples' own level to the received level, and delay in samples.
         gain = np.array([t[3] for t in radiating])[:, None] * amplitude_gain(-budget.loss_db)
-        delay = scene.delay_samples(budget.distance_m)
-        return self._answers(subframe, transmitting, receivers, (radiating, budget.power_mw, gain, delay))
+        return radiating, budget.power_mw, gain, scene.delay_samples(budget.distance_m)
+
+    def _off_road_first(self, off_road, answers):
+        """The answers of the vehicles off the road (nothing to hear: `_off_road`), then the others."""
+        for j in off_road:
+            yield self.ids[j], self._off_road
+        yield from answers
 
     def _answers(self, subframe, transmitting, receivers, links=None):
         """The generator behind `receptions`: half duplex first, then each receiver (all idle if links is None)."""
@@ -611,9 +635,9 @@ class _EmulatorProcess:
         except (BridgeTimeout, BridgeEnded, ProtocolError) as exc:
             raise _Stop(EXIT_PEER_TIMEOUT, "bridge_failed", f"bridge: {exc}") from None
 
-    def _bridge_state(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """Positions and velocities at subframe k (scenario order) from the bridge's state_k. Every
-        vehicle has sent TX_k, so state_k is already out."""
+    def _bridge_state(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Positions, velocities and presence at subframe k (scenario order) from the bridge's state_k.
+        Every vehicle has sent TX_k, so state_k is already out."""
         from sumo_bridge.protocol import BridgeEnded, BridgeTimeout, ProtocolError
 
         try:
@@ -623,7 +647,7 @@ class _EmulatorProcess:
         if state.ids.tolist() != list(self.ids):
             raise _Stop(EXIT_PEER_TIMEOUT, "bridge_failed",
                         f"bridge state {k}: field 'ids' is {state.ids.tolist()}, the scenario has {list(self.ids)}")
-        return state.position_m, state.velocity_mps
+        return state.position_m, state.velocity_mps, state.present
 
     @staticmethod
     def _silence(node: int, pending: set[int], got: dict) -> None:
@@ -723,15 +747,16 @@ class _EmulatorProcess:
             if paced and self.t0 is None:
                 self.t0 = time.monotonic()
             transmissions = {node: entry for node, entry in got.items() if entry is not None}
+            present = None
             if self.bridge is None:
                 positions = self.scenario.positions_at(k)
             else:
-                positions, velocities = self._bridge_state(k)
+                positions, velocities, present = self._bridge_state(k)
             if transmissions:
                 self.on_air_subframes += 1
                 self._write_occupancy(k, sorted(transmissions))
             t_start = time.perf_counter()
-            answers = self.core.receptions(k, transmissions, positions, velocities)
+            answers = self.core.receptions(k, transmissions, positions, velocities, present)
             for node, reason, why in self.core.last_rejected:
                 self._reject(reason, f"muted TX from node {node} at subframe {k}: field 'samples': {why}")
             if paced:

@@ -1,7 +1,9 @@
 """Run metrics from the vehicles' event logs: packet reception ratio by distance with the losses by
 cause, packet delay, update delay, data age, channel busy ratio, channel occupancy.
 
-Every transmission (sender, subframe, subchannels, seq) is judged at every other vehicle: received;
+Every transmission (sender, subframe, subchannels, seq) is judged at every other vehicle on the road in
+its subframe (a vehicle's `enter`/`leave` rows give its stay; off the road it is nobody's receiver):
+received;
 lost to half duplex (the receiver was itself on air in that subframe); lost to a collision (another
 vehicle transmitted on any of the same subchannels in the same subframe: allocations of L_subCH
 subchannels overlap anywhere, not only in their first); or lost to propagation (path loss,
@@ -24,8 +26,8 @@ exact distributions):
   only at the end of its 1 ms TTI). A packet generated and sent in the same subframe takes 1 ms.
 - update delay (per link sender -> receiver): the time between successive receptions of distinct
   packets, counted where the link is within `link_range_m` at the later reception.
-- data age (age of information): every 100 ms (t = 100, 200, ...), on each link within
-  `link_range_m` at t that has received at least once before t: t - the newest created_subframe
+- data age (age of information): every 100 ms (t = 100, 200, ...), on each link whose two ends are on
+  the road and within `link_range_m` at t that has received at least once before t: t - the newest created_subframe
   received in a subframe before t (so it equals the packet delay just after a reception).
 - an `rx` row whose created_subframe is empty, negative or after its subframe times nothing (counted
   as `rx_rows_untimed`); a row repeating the peer's previous seq is not a new packet.
@@ -58,8 +60,8 @@ LINK_RANGE_M = 300.0  # update delay and data age: links within this distance (a
 SAMPLE_EVERY_MS = 100  # data age sampling, as the CBR rows
 OUTCOMES = ("received", "half_duplex", "collision_sci_lost", "collision_data_lost",
             "propagation_sci_lost", "propagation_data_lost")
-EVENTS = ("tx", "rx", "pssch_crc_fail", "cbr", "end")  # codes 1..5 in parsed logs; 0: any other event
-TX, RX, CRC_FAIL, CBR, END = range(1, 6)
+EVENTS = ("tx", "rx", "pssch_crc_fail", "cbr", "end", "enter", "leave")  # codes 1..7 in parsed logs; 0: any other
+TX, RX, CRC_FAIL, CBR, END, ENTER, LEAVE = range(1, 8)
 TIMELINESS = ("packet_delay", "update_delay", "data_age")  # <name>.csv: <name>_ms, count
 _MISSING = -(1 << 62)  # an empty integer field
 
@@ -374,6 +376,7 @@ def json_safe(value):
 # ---- where the vehicles were ------------------------------------------------------------------------
 
 _K_SPAN = 1 << 40  # trajectory look-up key: vehicle index * _K_SPAN + subframe
+_NEVER = 1 << 62  # a subframe no run reaches
 
 
 class _Positions:
@@ -444,7 +447,7 @@ _NO_CREATED = -(1 << 31)  # an rx row's empty created_subframe, as kept
 _LOG_COLUMNS = ("subframe", "peer", "seq", "subchannel", "created_subframe", "n_subchannels", "cbr")
 _RX_COLUMNS = ("subframe", "peer", "seq", "created_subframe")
 _NEEDS = {TX: ("subframe", "seq", "subchannel", "n_subchannels"), RX: _RX_COLUMNS, CRC_FAIL: ("subframe", "subchannel"),
-          CBR: ("subframe", "cbr"), END: ("subframe",)}
+          CBR: ("subframe", "cbr"), END: ("subframe",), ENTER: ("subframe",), LEAVE: ("subframe",)}
 RX_CACHE_BYTES = 1 << 30  # receptions kept from the first pass to the second, beyond it read again
 _RX_ROW_BYTES = 20
 
@@ -452,7 +455,8 @@ _RX_ROW_BYTES = 20
 @dataclass
 class _VehicleLog:
     """What the first pass keeps of a vehicle-<id>.csv: its transmissions, CRC failures, CBR rows, `end`
-    rows, the last subframe it logged and, if asked, its receptions (else `receptions` reads them again)."""
+    rows, the last subframe it logged, its stay on the road and, if asked, its receptions (else
+    `receptions` reads them again)."""
 
     path: Path
     tx: dict
@@ -461,6 +465,7 @@ class _VehicleLog:
     ends: np.ndarray
     last: int
     rx: tuple | None  # (peer id int32 (-1: not an id), seq int64, subframe int32, created int32 or _NO_CREATED)
+    on_road: tuple = (0, _NEVER)  # [from, until) subframes on the road (its enter/leave rows)
 
     @classmethod
     def read(cls, path: Path, keep_rx: bool) -> "_VehicleLog":
@@ -478,11 +483,12 @@ class _VehicleLog:
         if keep_rx:
             mine = ev == RX
             rx = cls._receptions(path, k[mine], t["peer"][mine], t["seq"][mine], t["created_subframe"][mine])
-        return cls(path, tx, crc, (k[cbr], t["cbr"][cbr]), k[ev == END], last, rx)
+        return cls(path, tx, crc, (k[cbr], t["cbr"][cbr]), k[ev == END], last, rx,
+                   _stay(path, k[(ev == ENTER) | (ev == LEAVE)], ev[(ev == ENTER) | (ev == LEAVE)] == ENTER))
 
     @staticmethod
     def _table(path: Path, keep_rx: bool) -> _Table:
-        return _read_table(path, _LOG_COLUMNS, (TX, CRC_FAIL, CBR, END) + ((RX,) if keep_rx else ()),
+        return _read_table(path, _LOG_COLUMNS, (TX, CRC_FAIL, CBR, END, ENTER, LEAVE) + ((RX,) if keep_rx else ()),
                            optional=("created_subframe", "n_subchannels", "cbr"), needs=_NEEDS, floats=("cbr",))
 
     @staticmethod
@@ -507,6 +513,25 @@ class _VehicleLog:
         known = (peer >= 0) & (peer < index_of.size)
         peer = np.where(known, index_of[np.where(known, peer, 0)], -1)
         return peer, seq, k.astype(np.int64), created.astype(np.int64)
+
+
+def _stay(path: Path, k: np.ndarray, entering: np.ndarray) -> tuple[int, int]:
+    """[from, until) of a vehicle's stay on the road from its `enter`/`leave` rows (in log order): on it
+    from subframe 0 unless a `leave` at 0 says otherwise; a vehicle enters and leaves once
+    (node.stack.VehicleStack.set_present)."""
+    since, until = 0, _NEVER
+    for subframe, enter in zip(k.tolist(), entering.tolist()):
+        on = since <= subframe < until
+        if enter == on or (enter and until != _NEVER):
+            raise ValueError(f"{path}: an '{'enter' if enter else 'leave'}' row at subframe {subframe} while "
+                             f"{'on' if on else 'off'} the road (one stay per run)")
+        if enter:
+            since = subframe
+        elif subframe == 0:
+            since = _NEVER
+        else:
+            until = subframe
+    return since, until
 
 
 def _heard_until(logs: dict, done: int) -> dict:
@@ -606,10 +631,10 @@ def _position(table, row, start, velocity, vehicle, k):
 
 
 @numba.njit(cache=True)
-def _judge(r, until, a, b, sender, k, sub, collided, sender_at, receiver_at, start, velocity, wrap_x_m, received,
-           crc_k, crc_sub, crc_count, widths, bins, tally):
+def _judge(r, since, until, a, b, sender, k, sub, collided, sender_at, receiver_at, start, velocity, wrap_x_m,
+           received, crc_k, crc_sub, crc_count, widths, bins, tally):
     """Judges transmissions a..b-1 (whole subframes, sorted by subframe k) at receiver r, those of
-    subframes before `until` it did not send: received, half duplex (r on air in k), collision or
+    subframes in [since, until) (r on the road, its log complete) it did not send: received, half duplex (r on air in k), collision or
     propagation, SCI lost or data lost after it (module docstring); receiver_at: r's position at each
     (b - a rows; empty: at constant velocity from start, velocity). The CRC failures (crc_k, crc_sub:
     distinct, sorted; crc_count rows each) go to the nearest candidates. Adds the outcome counts to
@@ -626,7 +651,7 @@ def _judge(r, until, a, b, sender, k, sub, collided, sender_at, receiver_at, sta
             on_air |= sender[end] == r
             end += 1
         for u in range(t, end):
-            if sender[u] == r or k[u] >= until:
+            if sender[u] == r or k[u] >= until or k[u] < since:
                 continue
             x, y, z = _position(receiver_at, u - a, start, velocity, r, k[u])
             distance[u - a] = link_distance(sender_at[u, 0], sender_at[u, 1], sender_at[u, 2], x, y, z, wrap_x_m)
@@ -674,12 +699,13 @@ def _judge(r, until, a, b, sender, k, sub, collided, sender_at, receiver_at, sta
 
 @numba.njit(cache=True)
 def _timeliness(r, peer, seq, k, created, peer_at, receiver_at, start, velocity, wrap_x_m, link_range_m,
-                samples_t, at_samples, delay, update, age):
+                samples_t, at_samples, on_from, on_until, delay, update, age):
     """Receiver r's packet delay, update delay and data age (module docstring) from its `rx` rows in
     subframe order (peer index >= 0, 0 <= created <= k), added to the histograms delay, update, age
     (counts per ms); peer_at, receiver_at: the two ends' positions at each row (empty: at constant
     velocity from start, velocity); at_samples: every
-    vehicle's position at each sample instant samples_t. A row repeating the peer's previous seq is
+    vehicle's position at each sample instant samples_t; on_from, on_until: every vehicle's stay on
+    the road, [from, until) (a link is sampled while both its ends are on it). A row repeating the peer's previous seq is
     not a new packet (our logs have none; a HARQ repeat would be one)."""
     n_vehicles = at_samples.shape[1]
     last_k = np.full(n_vehicles, -1, np.int64)
@@ -689,8 +715,10 @@ def _timeliness(r, peer, seq, k, created, peer_at, receiver_at, start, velocity,
     for i in range(k.size + 1):
         now = k[i] if i < k.size else samples_t[-1] + 1 if samples_t.size else 0
         while j < samples_t.size and samples_t[j] <= now:  # every sample instant up to this reception
+            t = samples_t[j]
             for p in range(n_vehicles):
-                if p != r and newest[p] >= 0 and link_distance(
+                if p != r and newest[p] >= 0 and on_from[p] <= t < on_until[p] and on_from[r] <= t < on_until[r] \
+                        and link_distance(
                         at_samples[j, r, 0], at_samples[j, r, 1], at_samples[j, r, 2],
                         at_samples[j, p, 0], at_samples[j, p, 1], at_samples[j, p, 2], wrap_x_m) <= link_range_m:
                     age[samples_t[j] - newest[p]] += 1
@@ -754,6 +782,9 @@ def analyse_run(scenario, run_dir: Path, subframes_done: int | None = None,
         if log.ends.size:
             done = min(done, int(log.ends.min()))
     heard_until = _heard_until(logs, done)
+    # Each vehicle's stay on the road: off it, it is nobody's receiver (a log-less vehicle: the whole run).
+    on_from = np.array([logs[i].on_road[0] if i in logs else 0 for i in range(n_vehicles)], np.int64)
+    on_until = np.array([logs[i].on_road[1] if i in logs else _NEVER for i in range(n_vehicles)], np.int64)
 
     # every transmission of the judged subframes, in subframe order
     cat = lambda name: np.concatenate([log.tx[name] for log in logs.values()] + [np.zeros(0, np.int64)])  # noqa: E731
@@ -798,7 +829,7 @@ def analyse_run(scenario, run_dir: Path, subframes_done: int | None = None,
         for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
             if a == b:
                 continue
-            got = _judge(i, until, a, b, sender, k, sub, collided, sender_at, positions.table_at(i, k[a:b]),
+            got = _judge(i, on_from[i], min(until, on_until[i]), a, b, sender, k, sub, collided, sender_at, positions.table_at(i, k[a:b]),
                          positions.start, positions.velocity, positions.wrap_x_m, received, crc_at, crc_on, crc_counts,
                          widths, bins, tally)
             if got < 0:
@@ -817,7 +848,7 @@ def analyse_run(scenario, run_dir: Path, subframes_done: int | None = None,
             n_samples = int(np.searchsorted(samples_t, until, side="right"))
             _timeliness(i, peer, rx_seq, rx_k, created, positions.table_at(peer, rx_k), positions.table_at(i, rx_k),
                         positions.start, positions.velocity, positions.wrap_x_m, link_range_m, samples_t[:n_samples],
-                        at_samples[:n_samples], *(timeliness[name] for name in TIMELINESS))
+                        at_samples[:n_samples], on_from, on_until, *(timeliness[name] for name in TIMELINESS))
 
     attempts = int(tally.sum())
     counts = dict(zip(OUTCOMES, (int(c) for c in tally)))

@@ -191,11 +191,13 @@ class SystemLevel:
                 trajectory = TrajectoryLog(run_dir / "trajectory.csv", scenario.world.trajectory_every_ms)
                 state = world.start()
                 self._publish(state, trajectory)
+                self._present = np.ones(len(self.ids), bool)
+                self._tell_presence(0, state.present)
             commands = {}
             self._warm_up()
             self._build_all(0, state, np.arange(len(self.ids)))
             for i, (handle, writer) in status_files.items():
-                writer.writerows(self.stacks[i].app.log_rows(0))
+                writer.writerows(self.stacks[i].status_rows(0))
             if world is not None and last > 0:
                 commands = {self.ids[i]: stack.command(state) for i, stack in enumerate(self.stacks)}
             started = time.monotonic()
@@ -207,11 +209,13 @@ class SystemLevel:
                     following = world.step(commands if k % period == 0 else {})
                     commands = {}
                     self._publish(following, trajectory)
+                    if following.present is not state.present:  # a world keeps one mask while nobody enters or leaves
+                        self._tell_presence(k + 1, following.present)
                 sending = list(self.built)
                 if sending:
                     occupancy.writerow([k, " ".join(str(self.ids[i]) for i in sending), len(sending)])
                 outcome = self.phy.receptions(k, {self.ids[i]: (self.built[i][0], power) for i in sending},
-                                              positions, velocities)
+                                              positions, velocities, state.present if state is not None else None)
                 packets = {i: self.built[i][1] for i in sending}
                 if k < last:  # TX_{k+1} before RX_k is heard, as in a vehicle process
                     self.built = {}
@@ -223,7 +227,7 @@ class SystemLevel:
                     for row in stack.hear(k, outcome.reception(i), deliver_k):
                         self.logs.add(i, log_line(row))
                     if i in status_files and k < last:
-                        status_files[i][1].writerows(stack.app.log_rows(k + 1))
+                        status_files[i][1].writerows(stack.status_rows(k + 1))
                     if world is not None and k + 1 < last and (k + 1) % period == 0:
                         commands[self.ids[i]] = stack.command(following)
                 if self.batch.size:
@@ -288,12 +292,27 @@ class SystemLevel:
             wake = stack.wakeup(k + 1)
             self.wake[i] = _NEVER if wake is None else wake
 
+    def _tell_presence(self, k: int, present: np.ndarray) -> None:
+        """The vehicles whose presence on the road changed in subframe k (the world's mask against the
+        last one) told so (VehicleStack.set_present: their enter/leave rows) before TX_k is built; a
+        batched one that enters wakes when its stack next has something to do."""
+        for i in np.flatnonzero(present != self._present).tolist():
+            stack = self.stacks[i]
+            row = stack.set_present(k, bool(present[i]))
+            if row is not None:
+                self.logs.add(i, log_line(row))
+            if self._in_batch[i]:
+                wake = stack.wakeup(k)
+                self.wake[i] = _NEVER if wake is None else wake
+        self._present = present
+
     def _hear_batch(self, k: int, outcome, packets: dict) -> None:
         """What VehicleStack.hear does, for all the batched vehicles of subframe k at once: the CBR row,
         the MAC's sensing, a row per decoded SCI."""
         if k % CBR_EVERY_MS == 0 and k:  # over subframes k-100 .. k-1, before k's sensing
             for i in self.batch_mac.tolist():
-                self.logs.add(i, log_line(cbr_row(k, self.stacks[i].mac.channel_busy_ratio(k))))
+                if self.stacks[i].on_road(k):
+                    self.logs.add(i, log_line(cbr_row(k, self.stacks[i].mac.channel_busy_ratio(k))))
         column_batch = self._in_batch[outcome.receivers]
         keep = column_batch[outcome.rx] if outcome.rx.size else np.zeros(0, bool)
         rx, tx, ok, rsrp = outcome.rx[keep], outcome.tx[keep], outcome.crc_ok[keep], outcome.rsrp_mw[keep]

@@ -12,7 +12,8 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["LOG_FIELDS", "RSRP_TEXT_RANGE_DBM", "rsrp_to_dbm", "rsrp_texts", "log_line", "tx_row", "cbr_row", "end_row", "reception_rows"]
+__all__ = ["LOG_FIELDS", "RSRP_TEXT_RANGE_DBM", "rsrp_to_dbm", "rsrp_texts", "log_line", "tx_row", "cbr_row", "end_row",
+           "presence_row", "reception_rows"]
 
 # The RSRPs the compiled formatting writes (reception_rows: the system level's, bounded by 33 dBm of
 # transmit power); rsrp_texts formats any float.
@@ -55,6 +56,12 @@ def tx_row(subframe: int, packet) -> dict:
 def cbr_row(subframe: int, cbr: float) -> dict:
     """The row of a channel busy ratio (empty when NaN: nothing sensed in the window)."""
     return dict(subframe=subframe, event="cbr", cbr="" if cbr != cbr else f"{cbr:.4f}")
+
+
+def presence_row(subframe: int, present: bool) -> dict:
+    """The row of a vehicle entering the road (`enter`: on it from this subframe) or leaving it (`leave`:
+    off it from this subframe; at subframe 0, a vehicle not on the road when the run starts)."""
+    return dict(subframe=subframe, event="enter" if present else "leave")
 
 
 def end_row(completed: int) -> dict:

@@ -15,7 +15,9 @@ generator (node.traffic), on its own subchannel or through the MAC.
 
 The event log `vehicle-<id>.csv` is written as the run goes (flushed every 100 subframes and on every
 exit path), so an interrupted run keeps what it had; its last row, `end`, gives the number of
-subframes the vehicle fully processed. With the application, `status-<id>.csv` logs the statuses
+subframes the vehicle fully processed. With a world, the bridge's `present` says when the vehicle is on
+the road: off it, the process keeps the lockstep (a SILENT TX every subframe, the emulator's answer
+read and ignored) and logs only its `enter`/`leave` rows (node.stack.VehicleStack.set_present). With the application, `status-<id>.csv` logs the statuses
 every ms and `app-<id>.json` the packet counts and MAC events at the end. Exit codes: 0 done, 2 bad scenario or arguments,
 3 the emulator or the bridge stopped answering (or broke its protocol), 130 interrupted.
 """
@@ -138,6 +140,13 @@ def run_node(config: NodeConfig, front, out_dir: Path, bridge=None) -> int:
         log.writeheader()
         completed = 0
         state = None
+        row = None  # this vehicle's row in the bridge's states
+
+        def tell_presence(k: int) -> None:
+            """The bridge's `present` of state_k to the stack (its enter/leave row) before TX_k is built."""
+            entry = radio.stack.set_present(k, bool(state.present[row]))
+            if entry is not None:
+                log.writerow(entry)
 
         def send(k: int, built=None) -> None:
             samples, packet = built if built is not None else radio.transmit(k, state)
@@ -152,9 +161,11 @@ def run_node(config: NodeConfig, front, out_dir: Path, bridge=None) -> int:
             if bridge is not None:
                 bridge.handshake(STARTUP_TIMEOUT_S)
                 state = bridge.state(0, STARTUP_TIMEOUT_S)
+                row = state.index(node_id)
+                tell_presence(0)
             send(0)
             if status_log is not None:
-                status_log.writerows(radio.app.log_rows(0))
+                status_log.writerows(radio.stack.status_rows(0))
             period = config.control_period_ms
             if bridge is not None and last > 0:
                 bridge.command(0, node_id, radio.stack.command(state))
@@ -168,6 +179,7 @@ def run_node(config: NodeConfig, front, out_dir: Path, bridge=None) -> int:
                 if k < last:
                     if bridge is not None:
                         state = bridge.state(k + 1, STARTUP_TIMEOUT_S if k == 0 else timeout_s)
+                        tell_presence(k + 1)
                     built = radio.transmit(k + 1, state)
                     if pipelined:  # the emulator takes TX_{k+1} while it computes RX_k
                         send(k + 1, built)
@@ -180,7 +192,7 @@ def run_node(config: NodeConfig, front, out_dir: Path, bridge=None) -> int:
                 deliver_k = k + 1 if k < last else k
                 log.writerows(radio.hear(k, received, deliver_k))
                 if status_log is not None and k < last:
-                    status_log.writerows(radio.app.log_rows(k + 1))
+                    status_log.writerows(radio.stack.status_rows(k + 1))
                 if bridge is not None and k + 1 < last and (k + 1) % period == 0:
                     bridge.command(k + 1, node_id, radio.stack.command(state))
                 completed = k + 1

@@ -16,7 +16,7 @@ import numpy as np
 
 from node.app import VehicleApp, split_frames
 from node.config import NodeConfig
-from node.eventlog import cbr_row, rsrp_texts, rsrp_to_dbm
+from node.eventlog import cbr_row, presence_row, rsrp_texts, rsrp_to_dbm
 from node.mac import SpsMac, sensing_report
 from node.outbox import Outbox
 from node.traffic import HEADER_BYTES, Packet, PeriodicTraffic, parse_payload, payload_header
@@ -31,6 +31,7 @@ CBR_EVERY_MS = 100  # a vehicle with a MAC logs its channel busy ratio this ofte
 
 # status-<id>.csv (with an application): the statuses every ms; vehicle-<id>.csv: node.eventlog.
 STATUS_FIELDS = ("k", "vehicle", "d_m", "v_mps", "a_mps2", "d_hat_m", "v_hat_mps", "sent")
+NEVER = 1 << 62  # a subframe no run reaches
 
 
 class VehicleStack:
@@ -46,6 +47,9 @@ class VehicleStack:
         self._cyclic_shifts = np.random.default_rng(np.random.SeedSequence(config.seed, spawn_key=(config.node_id, 11)))
         self.app = self.mac = self.outbox = None
         self._waiting: Packet | None = None  # a generator packet the MAC has not granted yet
+        # On the road in subframes [on_road_from, off_road_from) (set_present): off it, the vehicle sends
+        # nothing (its traffic is not generated), hears nothing and its MAC is not called.
+        self.on_road_from, self.off_road_from = 0, NEVER
         if config.app is not None or config.traffic.scheduler == "mac":
             buffers, row = sensing if sensing is not None else (None, 0)
             self.mac = SpsMac(config.mac, self.pool.n_subchannels, config.seed * 65536 + config.node_id,
@@ -61,6 +65,8 @@ class VehicleStack:
     def next_transmission(self, subframe: int, state: WorldState | None = None
                           ) -> tuple[SidelinkTransmission | None, Packet | None]:
         """(what goes on air, the packet it carries), or (None, None), for this subframe."""
+        if not self.on_road_from <= subframe < self.off_road_from:
+            return None, None
         grant = None
         if self.app is not None:
             packet, grant = self._app_packet(subframe, state)
@@ -83,6 +89,8 @@ class VehicleStack:
         """The first subframe >= k for which `next_transmission` can do anything (None: never): every
         one with an application (it steps each ms); else the traffic's next packet or the MAC's next
         reserved or one-shot subframe. Skipping the calls in between changes nothing."""
+        if not self.on_road_from <= k < self.off_road_from:
+            return None  # off the road: set_present says when it enters
         if self.app is not None:
             return k
         due = self.traffic.next_due(k)
@@ -164,6 +172,8 @@ class VehicleStack:
         receiver or the abstraction; None when the vehicle transmitted: half duplex, nothing sensed).
         The MAC senses it (an idle subframe too, at its noise floor, so 36.213 §14.1.1.6 step 8 averages
         S-RSSI over every sensed subframe) and, with an application, its frames reach it in ms deliver_k."""
+        if not self.on_road_from <= subframe < self.off_road_from:
+            return []
         rows = []
         if self.mac is not None and subframe % CBR_EVERY_MS == 0 and subframe:
             rows.append(cbr_row(subframe, self.mac.channel_busy_ratio(subframe)))  # k-100 .. k-1, before k's sensing
@@ -186,6 +196,33 @@ class VehicleStack:
             rows.append(dict(subframe=subframe, event="rx", peer=sender, seq=seq, subchannel=d.subchannel,
                              created_subframe=created, rsrp_dbm=rsrp_text, n_subchannels=d.n_subchannels))
         return rows
+
+    def set_present(self, k: int, present: bool) -> dict | None:
+        """Whether the vehicle is on the road in subframe k (the world's `present`, told in increasing k
+        before TX_k is built): its `enter` or `leave` row when that changes (node.eventlog), else None.
+        At k = 0 a vehicle off the road logs `leave`. One stay on the road per run: a vehicle enters
+        once (with an empty sensing window: the MAC heard nothing while it was away) and leaves once
+        (its reservations simply stop being used); entering again is an error."""
+        if present == (self.on_road_from <= k < self.off_road_from):
+            return None
+        if present:
+            if self.off_road_from < k:
+                raise ValueError(f"vehicle {self.config.node_id} enters the road again at subframe {k}: "
+                                 "a vehicle has one stay on the road per run")
+            self.on_road_from, self.off_road_from = k, NEVER
+        elif k == 0:
+            self.on_road_from = NEVER  # not yet on the road
+        else:
+            self.off_road_from = k
+        return presence_row(k, present)
+
+    def on_road(self, k: int) -> bool:
+        """On the road in subframe k (as far as set_present has been told)."""
+        return self.on_road_from <= k < self.off_road_from
+
+    def status_rows(self, k: int) -> list[tuple]:
+        """status-<id>.csv's rows of ms k (with an application): none while off the road."""
+        return self.app.log_rows(k) if self.on_road_from <= k < self.off_road_from else []
 
     def deliver(self, k: int, reception) -> None:
         """The application frames of one received subframe, delivered in ms k."""

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import csv
 import json
+from itertools import compress
 import os
 import signal
 import sys
@@ -51,8 +52,9 @@ TRAJECTORY_FIELDS = ("k", "vehicle", "x_m", "y_m", "z_m", "speed_mps", "accel_mp
 
 
 class TrajectoryLog:
-    """trajectory.csv: every vehicle's state every `every_ms` steps, flushed every 100 steps (also the
-    system level's, hil/system.py, so both levels write the same file)."""
+    """trajectory.csv: every vehicle's state every `every_ms` steps, of the vehicles on the road then
+    (`present`), flushed every 100 steps (also the system level's, hil/system.py, so both levels write
+    the same file)."""
 
     def __init__(self, path: Path, every_ms: int):
         self.every_ms = every_ms
@@ -64,9 +66,12 @@ class TrajectoryLog:
         if state.k % self.every_ms == 0:
             # Columns as Python numbers first: the csv module formats numpy scalars ~5x slower.
             x, y, z = state.position_m.T.tolist()
-            self._writer.writerows(zip(
+            rows = zip(
                 [state.k] * len(x), state.ids.tolist(), x, y, z, state.speed_mps.tolist(), state.accel_mps2.tolist(),
-                state.heading_rad.tolist(), state.lane.tolist(), state.gap_m.tolist(), state.front.tolist()))
+                state.heading_rad.tolist(), state.lane.tolist(), state.gap_m.tolist(), state.front.tolist())
+            if not state.present.all():  # rows only for the vehicles on the road: the others have no position
+                rows = compress(rows, state.present.tolist())
+            self._writer.writerows(rows)
         if state.k % 100 == 0:
             self._file.flush()
 

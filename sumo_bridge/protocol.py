@@ -21,7 +21,7 @@ Bridge -> peers, on a PUB socket (one send reaches every vehicle and the emulato
   lane          <i4 N    lane index (0 = rightmost), -1 where there are no lanes
   gap_m         <f8 N    bumper-to-bumper gap to the vehicle in front, NaN if none
   front         <i4 N    id of the vehicle in front, -1 if none
-  present       u1 N     1: the vehicle is on the road in subframe k, 0: not (not yet
+  present       ?  N     1: the vehicle is on the road in subframe k, 0: not (not yet
                          departed, or arrived); any other byte is rejected
   collisions    list     [[id, id], ...] collisions SUMO reported in this step
   ============  =======  ==============================================================
@@ -61,12 +61,12 @@ MAX_PEER_MESSAGE_BYTES = 4096
 MAX_STATE_BYTES = 1 << 20
 _I4 = np.dtype("<i4")
 _F8 = np.dtype("<f8")
-_U1 = np.dtype("u1")
+_B1 = np.dtype("?")  # one byte, 0 or 1
 # name -> (dtype, values per vehicle)
 STATE_ARRAYS = {
     "ids": (_I4, 1), "position_m": (_F8, 3), "velocity_mps": (_F8, 3), "speed_mps": (_F8, 1),
     "accel_mps2": (_F8, 1), "heading_rad": (_F8, 1), "lane": (_I4, 1), "gap_m": (_F8, 1), "front": (_I4, 1),
-    "present": (_U1, 1),
+    "present": (_B1, 1),
 }
 _ALL_PRESENT: dict[int, np.ndarray] = {}  # N -> a read-only all-True mask, shared by every such state
 
@@ -200,10 +200,11 @@ def state_from_message(message: dict, sender: str | None = "the bridge") -> Worl
             raise ProtocolError(f"expected {n * width} {dtype} values as bytes", field=name, sender=sender)
         array = np.frombuffer(raw, dtype=dtype)
         arrays[name] = array.reshape(n, 3) if width == 3 else array
-    present = arrays["present"]
+    present = arrays["present"].view(np.uint8)
     if n and present.max() > 1:
         raise ProtocolError(f"expected 0 or 1 per vehicle, got {present.max()}", field="present", sender=sender)
-    arrays["present"] = all_present(n) if present.all() else present.view(bool)
+    if present.all():
+        arrays["present"] = all_present(n)
     collisions = message.get("collisions", [])
     if not isinstance(collisions, list) or not all(isinstance(c, list) and len(c) == 2 for c in collisions):
         raise ProtocolError("expected a list of id pairs", field="collisions", sender=sender)

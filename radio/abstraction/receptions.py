@@ -117,6 +117,7 @@ class SubframeAbstraction:
         self._leakage_blocks: dict = {}
         self._steering: dict = {}
         self._quiet: SubframeOutcome | None = None  # the outcome of a subframe nobody transmits in
+        self._quiet_present = None  # ... for this presence mask
         # Per node, its oscillator's offset in Hz at the carrier (radio.channel.link.cfo_hz of a link is
         # the difference); None when the scene has no CFO.
         ppm = np.array(scene.spec.cfo_ppm, float) if scene.spec.cfo_ppm else np.zeros(len(scene.ids))
@@ -226,20 +227,22 @@ class SubframeAbstraction:
             return np.zeros(np.shape(receivers))
         return self._oscillator_hz[transmitters] - self._oscillator_hz[receivers]
 
-    def receptions(self, subframe: int, transmissions: dict, positions, velocities=None) -> "SubframeOutcome":
+    def receptions(self, subframe: int, transmissions: dict, positions, velocities=None,
+                   present=None) -> "SubframeOutcome":
         """What every node heard in subframe k from {node id: (SidelinkTransmission, tx_power_dbm)}; all
-        receivers at once."""
+        receivers at once (`present`: the nodes on the road, ChannelScene.receivers)."""
         scene = self.scene
-        scene.observe_velocities(velocities)
+        scene.observe_velocities(velocities, present)
         self.last_active_links = 0
         if not transmissions:  # the air is quiet: every node hears the noise floor (and its positions are not needed)
-            if self._quiet is None:
-                self._quiet = SubframeOutcome(self, [], np.arange(len(scene.ids)))
+            if self._quiet is None or self._quiet_present is not present:
+                self._quiet = SubframeOutcome(self, [], scene.receivers((), present))
+                self._quiet_present = present
             return self._quiet
         pos = scene.check_positions(positions)
         on_air = sorted((scene.index[node], tx, float(power)) for node, (tx, power) in transmissions.items())
         transmitting = np.array([t[0] for t in on_air], np.int64)
-        receivers = scene.receivers(transmitting)
+        receivers = scene.receivers(transmitting, present)
         outcome = SubframeOutcome(self, on_air, receivers)
         if not on_air or not receivers.size:
             return outcome

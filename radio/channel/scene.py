@@ -174,6 +174,7 @@ class ChannelScene:
         self._default_velocities = (np.array(spec.velocities_mps, float).reshape(n, 3) if spec.velocities_mps
                                     else np.zeros((n, 3)))
         self.start_velocities: np.ndarray | None = None  # fixed by the first budget() call
+        self._unseen: np.ndarray | None = None  # nodes not yet on the road when start_velocities was fixed
         self._fading: dict[tuple[int, int], FadingChannel] = {}
         self._paths: dict[tuple[int, int], LinkPath] = {}
 
@@ -190,18 +191,28 @@ class ChannelScene:
             raise ValueError(f"{what} must be finite")
         return arr
 
-    def receivers(self, transmitting) -> np.ndarray:
-        """Half duplex: the node indices that can receive, i.e. all but the transmitting ones."""
-        mask = np.ones(len(self.ids), bool)
+    def receivers(self, transmitting, present=None) -> np.ndarray:
+        """Half duplex: the node indices that can receive, i.e. all but the transmitting ones; and of
+        those only the nodes on the road (`present`, bool (N,); None: every node): one off it hears nothing."""
+        mask = np.ones(len(self.ids), bool) if present is None else np.array(present, bool)
         mask[list(transmitting)] = False
         return np.flatnonzero(mask)
 
-    def observe_velocities(self, velocities=None) -> None:
+    def observe_velocities(self, velocities=None, present=None) -> None:
         """Call every subframe: the first call's velocities (N, 3) (or, if None, the spec's) fix the
-        fading Doppler of every link for the run."""
+        fading Doppler of every link for the run; a node off the road then (`present` False) has its
+        velocity fixed at the first call it is on the road (its links are never evaluated before)."""
         if self.start_velocities is None:
             self.start_velocities = (self.check_positions(velocities, "velocities") if velocities is not None
                                      else self._default_velocities)
+            if present is not None and not np.all(present):
+                self.start_velocities = self.start_velocities.copy()
+                self._unseen = ~np.asarray(present, bool)
+        elif self._unseen is not None and present is not None:
+            seen = self._unseen & present
+            if seen.any():
+                self.start_velocities[seen] = self.check_positions(velocities, "velocities")[seen]
+                self._unseen = self._unseen & ~seen
 
     def budget(self, positions, tx, rx, tx_power_dbm) -> LinkBudget:
         """Path loss + shadowing and mean received power of every (tx, rx) pair of this subframe.
