@@ -72,6 +72,7 @@ class SumoWorld:
         self._present_sid: list[str] = []
         self._entered = np.zeros(0, np.int64)  # rows that entered in the last step (their accel is 0)
         self._gone: set[int] = set()  # vehicles that arrived (SUMO removed them)
+        self._departures = {d for d in self._depart_ms if d}  # steps at which vehicles of ours depart
         self._position = np.zeros((len(self.ids), 3))  # last known positions: an absent vehicle's placeholder
         self._heading = np.zeros(len(self.ids))
 
@@ -213,49 +214,60 @@ class SumoWorld:
         np.clip(accel, self._low, self._high, out=accel)
         speeds = np.maximum(self._speed + accel * STEP_S, 0.0)
         set_speed = self._set_speed or self._sim.vehicle.setSpeed
-        simulation = self._sim.simulation
         try:
             # Only vehicles on the road: one not yet departed or already arrived is unknown to SUMO.
             for s, v in zip(self._present_sid, speeds[self._rows].tolist() if self._rows.size < speeds.size
                             else speeds.tolist()):
                 set_speed(s, v)
             self._sim.simulationStep()
-            departed, arrived = simulation.getDepartedIDList(), simulation.getArrivedIDList()
+            # Our departures are known (depart_ms): SUMO's list is asked for at those steps only.
+            departed = self._sim.simulation.getDepartedIDList() if self.k + 1 in self._departures else ()
         except Exception as exc:
             raise SumoError(f"SUMO at step {self.k + 1}: {_message(exc)}") from None
         self.k += 1
         self._entered = self._entered[:0]
-        if departed or arrived:
-            self._update_presence(departed, arrived)
+        if departed:
+            self._update_presence(departed, ())
         return self._read()
 
     def _fetch(self) -> list[list]:
-        """Columns [positions, speeds, angles, lane ids, lane positions], vehicles in scenario order."""
-        vehicle = self._sim.vehicle
+        """Columns [positions, speeds, angles, lane ids, lane positions] of the vehicles on the road, in
+        scenario order. A vehicle SUMO removed in the last step (it reached the end of its route) makes
+        the read fail: it has left, and the read is done again without it (asking SUMO for its arrivals
+        every step would cost more than the read: 25 % of the bridge's steps/s with 32 vehicles)."""
         try:
-            if self._getters:  # libsumo
-                position, speed, angle, lane_id, lane_pos = self._getters
-                sid = self._present_sid
-                columns = [list(map(position, sid)), list(map(speed, sid)), list(map(angle, sid)), None,
-                           list(map(lane_pos, sid))]
-                # Lane changes are off, so a vehicle is on a new lane exactly when its lane position
-                # went down (it starts the next lane near 0): only then is its lane id read again.
-                last = self._last_lanes
-                if last is None:
-                    columns[3] = list(map(lane_id, sid))
-                else:
-                    columns[3] = [lid if pos >= last_pos else lane_id(s)
-                                  for s, pos, lid, last_pos in zip(sid, columns[4], *last)]
-                self._last_lanes = (columns[3], columns[4])
-                return columns
-            results = vehicle.getAllSubscriptionResults()
-            return [[results[s][var] for s in self._present_sid] for var in _READ]
-        except Exception as exc:  # KeyError (TraCI) or SUMO's own, e.g. a vehicle that left
-            present = set(vehicle.getIDList())
-            gone = [self.ids[r] for r, s in zip(self._rows.tolist(), self._present_sid) if s not in present]
-            if gone:
-                raise SumoError(f"vehicle(s) {gone} left the network at step {self.k}") from None
+            return self._read_columns()
+        except Exception as exc:  # KeyError (TraCI) or SUMO's own: a vehicle that left
+            present = set(self._sim.vehicle.getIDList())
+            gone = [s for s in self._present_sid if s not in present]
+            if not gone:
+                raise SumoError(f"SUMO at step {self.k}: {_message(exc)}") from None
+        self._update_presence((), gone)
+        try:
+            return self._read_columns()
+        except Exception as exc:
             raise SumoError(f"SUMO at step {self.k}: {_message(exc)}") from None
+
+    def _read_columns(self) -> list[list]:
+        """_fetch's columns, read from SUMO (an exception if a vehicle we read is gone)."""
+        vehicle = self._sim.vehicle
+        if self._getters:  # libsumo
+            position, speed, angle, lane_id, lane_pos = self._getters
+            sid = self._present_sid
+            columns = [list(map(position, sid)), list(map(speed, sid)), list(map(angle, sid)), None,
+                       list(map(lane_pos, sid))]
+            # Lane changes are off, so a vehicle is on a new lane exactly when its lane position
+            # went down (it starts the next lane near 0): only then is its lane id read again.
+            last = self._last_lanes
+            if last is None:
+                columns[3] = list(map(lane_id, sid))
+            else:
+                columns[3] = [lid if pos >= last_pos else lane_id(s)
+                              for s, pos, lid, last_pos in zip(sid, columns[4], *last)]
+            self._last_lanes = (columns[3], columns[4])
+            return columns
+        results = vehicle.getAllSubscriptionResults()
+        return [[results[s][var] for s in self._present_sid] for var in _READ]
 
     def _read(self) -> WorldState:
         """The state of the vehicles on the road, in their rows; an absent vehicle's row keeps where it
