@@ -29,6 +29,7 @@ from sumo_bridge.network import Placement, build_highway, sumo_binary, sumo_id, 
 from sumo_bridge.protocol import WorldState
 from sumo_bridge.world import STEP_S, WorldSpec
 
+_NO_ROWS = np.zeros(0, np.int64)
 # What the bridge reads of each vehicle each step, in this order.
 _READ = (VAR_POSITION3D, VAR_SPEED, VAR_ANGLE, VAR_LANE_ID, VAR_LANEPOSITION)
 
@@ -70,7 +71,7 @@ class SumoWorld:
         self._present = np.zeros(len(self.ids), bool)
         self._rows = np.zeros(0, np.int64)
         self._present_sid: list[str] = []
-        self._entered = np.zeros(0, np.int64)  # rows that entered in the last step (their accel is 0)
+        self._entered = _NO_ROWS  # rows that entered in the last step (their accel is 0)
         self._gone: set[int] = set()  # vehicles that arrived (SUMO removed them)
         self._departures = {d for d in self._depart_ms if d}  # steps at which vehicles of ours depart
         self._position = np.zeros((len(self.ids), 3))  # last known positions: an absent vehicle's placeholder
@@ -225,7 +226,8 @@ class SumoWorld:
         except Exception as exc:
             raise SumoError(f"SUMO at step {self.k + 1}: {_message(exc)}") from None
         self.k += 1
-        self._entered = self._entered[:0]
+        if self._entered.size:
+            self._entered = _NO_ROWS
         if departed:
             self._update_presence(departed, ())
         return self._read()
