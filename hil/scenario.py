@@ -312,6 +312,8 @@ class VehicleConfig:
     traffic: TrafficConfig | None = None  # None: the scenario's [traffic]
     controller: str = "none"  # none, or gap_keeping ([control]) when a world moves the vehicles
     depart_ms: int = 0  # SUMO: enters the road at this subframe (its platoon placement), absent before
+    # (a SUMO vehicle in no platoon is the scenario route file's vehicle "v<id>": SUMO drives it, from its
+    # departure there to its arrival)
 
     def position_at(self, subframe: int) -> tuple[float, float, float]:
         """Position (m) at the start of a subframe, moving at constant velocity (no bridge)."""
@@ -380,7 +382,14 @@ class Scenario:
                 _require(v in ids, f"platoons[{i}].vehicles", f"no vehicle {v} (ids {ids})")
         _require(len(placed) == len(set(placed)), "platoons", "a vehicle is in two platoons")
         missing = sorted(set(ids) - set(placed))
-        _require(not missing, "platoons", f"vehicle(s) {missing} are in no platoon: a world places every vehicle")
+        from_files = world.kind == "sumo" and bool(world.route_file or world.sumocfg_file)
+        _require(not missing or from_files, "platoons", f"vehicle(s) {missing} are in no platoon: a world places every "
+                 "vehicle (in SUMO, a vehicle of no platoon is the route file's vehicle v<id>: give a route_file)")
+        for i, v in enumerate(self.vehicles):
+            if v.id in missing:  # SUMO's own: it drives it, from the departure its route file gives
+                _require(v.depart_ms == 0, f"vehicles[{i}].depart_ms", "the route file gives this vehicle's departure")
+                _require(v.controller == "none", f"vehicles[{i}].controller",
+                         "SUMO drives a route file's vehicle: it takes no commands")
         if self.app.mode != "none":
             _require(world.kind == "sumo", "app.mode", "the platoon application needs world.kind = 'sumo'")
             platoon = self.app_platoon()

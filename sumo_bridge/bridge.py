@@ -110,7 +110,9 @@ class _BridgeProcess:
         self.vehicles = set(spec.ids)
         self.routing = {f"node-{v}".encode(): v for v in spec.ids}
         self.limits = {v.vehicle: v.accel_limits_mps2 for v in spec.vehicles}
-        self.profiled = {v.vehicle for v in spec.vehicles if v.profile is not None}
+        # Vehicles that take no acceleration: leaders on a profile, and SUMO's own (a route file's)
+        self.profiled = {v.vehicle for v in spec.vehicles
+                         if v.profile is not None or (spec.kind == "sumo" and v.placement is None)}
         self.peers = set(self.routing) | ({b"emulator"} if settings.emulator else set())
         self.signal_code: int | None = None
         self.completed = 0
@@ -263,8 +265,8 @@ class _BridgeProcess:
         if accel is None:
             return None
         if command.vehicle in self.profiled:
-            return (f"field 'accel_mps2' is {accel!r}, but vehicle {command.vehicle} follows its leader profile: "
-                    "it takes no acceleration (send nil)")
+            return (f"field 'accel_mps2' is {accel!r}, but vehicle {command.vehicle} follows its leader profile "
+                    "(or SUMO drives it): it takes no acceleration (send nil)")
         if self.spec.kind == "sumo" and isinstance(accel, tuple):
             return (f"field 'accel_mps2' is {list(accel)!r}: SUMO takes one longitudinal acceleration, "
                     "not a vector")

@@ -50,7 +50,11 @@ class SumoWorld:
         self._sid = [sumo_id(v) for v in self.ids]
         self._row = {v: i for i, v in enumerate(self.ids)}
         self._profiles = [(i, v.profile) for i, v in enumerate(spec.vehicles) if v.profile is not None]
-        self._commanded = {v.vehicle for v in spec.vehicles if v.profile is None}
+        self._commanded = {v.vehicle for v in spec.vehicles if v.profile is None and v.placement is not None}
+        # Vehicles of the scenario's route file (no placement): SUMO drives them, they change lanes, and
+        # their departures are SUMO's (asked for every step while any has yet to come).
+        self._sumo_driven = np.array([v.placement is None for v in spec.vehicles])
+        self._driven_sid = {sumo_id(v.vehicle) for v in spec.vehicles if v.placement is None}
         self._low = np.array([v.accel_limits_mps2[0] for v in spec.vehicles])
         self._high = np.array([v.accel_limits_mps2[1] for v in spec.vehicles])
         self._held = np.zeros(len(self.ids))
@@ -74,6 +78,8 @@ class SumoWorld:
         self._entered = _NO_ROWS  # rows that entered in the last step (their accel is 0)
         self._gone: set[int] = set()  # vehicles that arrived (SUMO removed them)
         self._departures = {d for d in self._depart_ms if d}  # steps at which vehicles of ours depart
+        self._awaited = set(self._driven_sid)  # route-file vehicles not yet departed
+        self._set_rows, self._set_sid = _NO_ROWS, []
         self._position = np.zeros((len(self.ids), 3))  # last known positions: an absent vehicle's placeholder
         self._heading = np.zeros(len(self.ids))
 
@@ -81,9 +87,11 @@ class SumoWorld:
     def _inputs(self) -> list[str]:
         """SUMO's input options: the scenario's files, or the built highway, plus the platoons."""
         spec = self.spec
-        placements = [v.placement for v in spec.vehicles]
+        placements = [v.placement for v in spec.vehicles if v.placement is not None]
         if any(not isinstance(p, Placement) for p in placements):
-            raise ValueError("every vehicle of a SUMO world needs a placement")
+            raise ValueError("a vehicle's placement must be a sumo_bridge.network.Placement")
+        if len(placements) < len(spec.vehicles) and not (spec.route_file or spec.sumocfg_file):
+            raise ValueError("a vehicle without a placement comes from the scenario's route file: there is none")
         routes = str(write_routes(self.work_dir / "platoons.rou.xml", placements, spec.vehicle_length_m))
         if spec.sumocfg_file:
             # Our vehicles ride in as an additional file, keeping the configuration's own.
@@ -151,8 +159,9 @@ class SumoWorld:
         left = [rows[s] for s in arrived if s in rows]
         for row in entered:
             s = self._sid[row]
-            self._sim.vehicle.setSpeedMode(s, 0)
-            self._sim.vehicle.setLaneChangeMode(s, 0)
+            if s not in self._driven_sid:
+                self._sim.vehicle.setSpeedMode(s, 0)
+                self._sim.vehicle.setLaneChangeMode(s, 0)
             if not self._getters:  # TraCI
                 # Over TraCI one subscription answer per step beats six round trips per vehicle; in
                 # libsumo direct calls are cheaper than building the subscription maps.
@@ -166,8 +175,12 @@ class SumoWorld:
             self._entered = np.array(entered, np.int64)
             self._rows = np.flatnonzero(present)
             self._present_sid = [self._sid[r] for r in self._rows.tolist()]
+            commanded = ~self._sumo_driven[self._rows]
+            self._set_rows = self._rows[commanded]  # the vehicles whose speed the bridge sets
+            self._set_sid = [s for s, c in zip(self._present_sid, commanded.tolist()) if c]
             self._last_lanes = None  # a new set of vehicles: every lane id is read again
         self._gone.update(self.ids[r] for r in left)
+        self._awaited.difference_update(self._sid[r] for r in entered)
         due = [v for v, d, here in zip(self.ids, self._depart_ms, self._present.tolist())
                if d is not None and d <= self.k and not here and v not in self._gone]
         if due:
@@ -204,7 +217,8 @@ class SumoWorld:
             if accel is None:
                 continue
             if vehicle not in self._commanded:
-                raise ValueError(f"vehicle {vehicle} follows its profile; it takes no commanded acceleration")
+                raise ValueError(f"vehicle {vehicle} follows its profile (or SUMO drives it); it takes no "
+                                 "commanded acceleration")
             if not isinstance(accel, (int, float)):
                 raise ValueError(f"vehicle {vehicle}: SUMO takes one longitudinal acceleration, got {accel!r}")
             self._held[self._row[vehicle]] = accel
@@ -217,12 +231,14 @@ class SumoWorld:
         set_speed = self._set_speed or self._sim.vehicle.setSpeed
         try:
             # Only vehicles on the road: one not yet departed or already arrived is unknown to SUMO.
-            for s, v in zip(self._present_sid, speeds[self._rows].tolist() if self._rows.size < speeds.size
+            for s, v in zip(self._set_sid, speeds[self._set_rows].tolist() if self._set_rows.size < speeds.size
                             else speeds.tolist()):
                 set_speed(s, v)
             self._sim.simulationStep()
-            # Our departures are known (depart_ms): SUMO's list is asked for at those steps only.
-            departed = self._sim.simulation.getDepartedIDList() if self.k + 1 in self._departures else ()
+            # Our departures are known (depart_ms): SUMO's list is asked for at those steps only, and
+            # every step while a vehicle of the route file has yet to depart.
+            departed = (self._sim.simulation.getDepartedIDList()
+                        if self.k + 1 in self._departures or self._awaited else ())
         except Exception as exc:
             raise SumoError(f"SUMO at step {self.k + 1}: {_message(exc)}") from None
         self.k += 1
@@ -261,7 +277,7 @@ class SumoWorld:
             # Lane changes are off, so a vehicle is on a new lane exactly when its lane position
             # went down (it starts the next lane near 0): only then is its lane id read again.
             last = self._last_lanes
-            if last is None:
+            if last is None or self._driven_sid:  # SUMO's vehicles change lanes: read every step
                 columns[3] = list(map(lane_id, sid))
             else:
                 columns[3] = [lid if pos >= last_pos else lane_id(s)

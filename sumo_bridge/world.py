@@ -25,7 +25,8 @@ class VehicleSpec:
     accel_limits_mps2: tuple[float, float]
     profile: LeaderProfile | None = None
     front: int = -1  # the vehicle ahead in its platoon/formation (kinematic gaps)
-    # SUMO: where it enters (sumo_bridge.network.Placement)
+    # SUMO: where it enters (sumo_bridge.network.Placement); None: the scenario's route file has it as
+    # v<id>, and SUMO drives it (its own car-following and lane changes: the bridge only reads it)
     placement: object | None = None
     # kinematic world: initial position and velocity (m, m/s)
     position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)

@@ -76,3 +76,40 @@ def test_a_departure_needs_sumo():
     with pytest.raises(ScenarioError, match=r"vehicles\[1\]\.depart_ms"):
         load({"world": {"kind": "sumo"}, "platoons": [{"vehicles": [1, 2]}],
               "vehicles": [{"id": 1}, {"id": 2, "depart_ms": -1}]})
+
+
+ROUTES = """<routes>
+  <vType id="car" length="5" accel="2.6" decel="4.5" sigma="0"/>
+  <route id="r" edges="forward"/>
+  <vehicle id="v6" type="car" route="r" depart="0" departPos="20" departSpeed="0" departLane="1"/>
+  <vehicle id="background" type="car" route="r" depart="0.1" departPos="5" departSpeed="5" departLane="1" insertionChecks="none"/>
+  <vehicle id="v5" type="car" route="r" depart="0.2" departPos="50" departSpeed="20" departLane="1" arrivalPos="60" insertionChecks="none"/>
+</routes>
+"""
+
+
+@pytest.mark.parametrize("interface", ["libsumo", "traci"])
+def test_vehicles_of_the_scenarios_route_file_enter_and_leave_as_sumo_drives_them(interface, tmp_path):
+    (tmp_path / "extra.rou.xml").write_text(ROUTES)
+    scenario = load({"run": {"seed": 5}, "world": {"kind": "sumo", "interface": interface,
+                                                   "route_file": str(tmp_path / "extra.rou.xml")},
+                     "platoons": [{"vehicles": [1], "speed_mps": 10.0, "leader_start_m": 100.0}],
+                     "vehicles": [{"id": 1}, {"id": 5}, {"id": 6}]})
+    world = make_world(scenario.world_spec(), tmp_path / "w")
+    try:
+        states = [world.start()] + [world.step({}) for _ in range(1000)]
+    finally:
+        world.close()
+    present = np.array([s.present for s in states])
+    assert present[:, 0].all() and present[:, 2].all()
+    enter, leave = int(np.argmax(present[:, 1])), 200 + int(np.argmin(present[200:, 1]))
+    assert enter == 200 and not present[:200, 1].any()  # its departure in the route file
+    assert 200 < leave < 1000 and not present[leave:, 1].any()  # it arrived at its arrivalPos
+    assert states[leave - 1].position_m[1, 0] == pytest.approx(60.0, abs=0.5)
+    # SUMO drives its own: v6 accelerates from rest by its car-following model (accel 2.6 m/s^2)
+    assert states[0].speed_mps[2] == 0 and states[1000].speed_mps[2] == pytest.approx(2.6, abs=0.1)
+
+
+def test_a_vehicle_in_no_platoon_needs_a_route_file():
+    with pytest.raises(ScenarioError, match="route_file"):
+        load({"world": {"kind": "sumo"}, "platoons": [{"vehicles": [1]}], "vehicles": [{"id": 1}, {"id": 2}]})
