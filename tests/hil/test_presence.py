@@ -152,3 +152,43 @@ def test_the_iq_testbed_enters_and_leaves_as_the_system_level_does(tmp_path):
                 for level in ("iq", "abstract")]
         assert same[0] == same[1], v
     assert runs["iq"]["attempts"] == runs["abstract"]["attempts"]
+
+
+def test_the_shared_channel_code_leaves_out_a_vehicle_off_the_road(tmp_path):
+    """At both levels the same rule (radio.channel.scene.ChannelScene.receivers): off the road, no
+    reception; and a node's fading Doppler comes from its velocity when it is first on the road."""
+    from hil.emulator import EmulatorCore
+    from radio.abstraction.receptions import SubframeAbstraction
+    from radio.channel.scene import ChannelScene, ChannelSpec
+    from radio.numerology import NUMEROLOGY_20MHZ
+    from radio.sidelink.pool import SubchannelConfig
+    from radio.sidelink.transmitter import SidelinkTransmitter, make_transmission
+
+    scene = ChannelScene(ChannelSpec(node_ids=(1, 2, 3), seed=1))
+    off = np.array([True, True, False])
+    assert scene.receivers([0]).tolist() == [1, 2] and scene.receivers([0], off).tolist() == [1]
+    still, moving = np.zeros((3, 3)), np.array([[0.0, 0, 0], [0, 0, 0], [30.0, 0, 0]])
+    scene.observe_velocities(still, off)
+    scene.observe_velocities(moving, off)  # still off: nothing fixed yet
+    scene.observe_velocities(moving, np.ones(3, bool))  # on the road now, at 30 m/s
+    assert scene.start_velocities[2, 0] == 30.0 and scene.start_velocities[1, 0] == 0.0
+
+    # The system level's abstraction
+    pool = SubchannelConfig(n_subchannels=5, subchannel_size_rb=20, n_rb=100)
+    phy = SubframeAbstraction(ChannelScene(ChannelSpec(node_ids=(1, 2, 3), seed=1)), pool, NUMEROLOGY_20MHZ)
+    positions = np.array([[0.0, 0, 1.5], [50.0, 0, 1.5], [100.0, 0, 1.5]])
+    tx = make_transmission(pool, b"x" * 20, 0, 5, 1)
+    outcome = phy.receptions(0, {1: (tx, 23.0)}, positions, None, off)
+    assert outcome.receivers.tolist() == [1] and outcome.reception(2) is None and outcome.reception(1) is not None
+    assert phy.receptions(1, {}, positions, None, off).receivers.tolist() == [0, 1]  # a quiet subframe too
+
+    # The emulator's core: an off-road vehicle gets nothing to hear; a TX from it is muted, "off_road"
+    core = EmulatorCore(load({"vehicles": [{"id": i, "position_m": [50.0 * (i - 1), 0, 1.5]} for i in (1, 2, 3)],
+                              "radio": {"n_subchannels": 5, "subchannel_size_rb": 20}}))
+    samples = SidelinkTransmitter(NUMEROLOGY_20MHZ, core.scenario.radio.pool()).transmit([tx], 0)
+    got = core.step(0, {1: (samples, 23.0)}, positions, None, off)
+    assert got[2].samples is not None and got[1].half_duplex
+    assert got[3].samples is None and not got[3].idle and not got[3].half_duplex
+    got = core.step(1, {3: (samples, 23.0)}, positions, None, off)
+    assert core.last_rejected == [(3, "off_road", "a TX while off the road")]
+    assert got[1].idle and got[2].idle and got[3].samples is None and not got[3].half_duplex
