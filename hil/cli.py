@@ -314,7 +314,7 @@ def bridge_main(argv: list[str]) -> int:
     try:
         scenario = load(args.scenario, args.set)
         if scenario.world.kind == "none":
-            raise ScenarioError("world.kind: the scenario has no world for a bridge to run ('sumo' or 'kinematics')")
+            raise ScenarioError("world.kind: the scenario has no world for a bridge to run ('sumo', 'kinematics' or 'trace')")
     except ScenarioError as error:
         print(f"hil bridge: error: {error}", file=sys.stderr)
         return 2

@@ -192,3 +192,27 @@ def test_the_shared_channel_code_leaves_out_a_vehicle_off_the_road(tmp_path):
     got = core.step(1, {3: (samples, 23.0)}, positions, None, off)
     assert core.last_rejected == [(3, "off_road", "a TX while off the road")]
     assert got[1].idle and got[2].idle and got[3].samples is None and not got[3].half_duplex
+
+
+def test_a_stack_off_the_road_generates_nothing_and_enters_once():
+    scenario = load({"traffic": {"period_ms": 10, "offset_ms": 3, "payload_bytes": 100},
+                     "vehicles": [{"id": 1}, {"id": 2}]})
+    from node.stack import VehicleStack
+
+    stack = VehicleStack(scenario.node_config(1))
+    assert stack.set_present(0, False) == {"subframe": 0, "event": "leave"}  # not on the road at the start
+    sent = []
+    for k in range(200):
+        if k == 57:
+            assert stack.set_present(57, True) == {"subframe": 57, "event": "enter"}
+        if k == 150:
+            assert stack.set_present(150, False) == {"subframe": 150, "event": "leave"}
+        assert stack.set_present(k, 57 <= k < 150) is None  # told again, nothing changes
+        tx, packet = stack.next_transmission(k)
+        if packet is not None:
+            sent.append((k, packet.seq))
+    # the traffic's own schedule while on the road, its packets numbered from its first one on it
+    assert sent == [(k, n) for n, k in enumerate(range(63, 150, 10))]
+    assert stack.wakeup(150) is None and stack.wakeup(10) is None
+    with pytest.raises(ValueError, match="enters the road again at subframe 300"):
+        stack.set_present(300, True)
