@@ -9,6 +9,7 @@ BLER tables our IQ receiver produced).
 
 Each subframe k follows the testbed's order exactly, so the two levels differ only in the PHY:
 1. the world steps to k+1 with the commands of step k (a control step) or none (the last ones hold);
+   a vehicle whose presence on the road changes is told (VehicleStack.set_present: its enter/leave row);
 2. RX_k of every vehicle from TX_k at the positions of state_k;
 3. per vehicle (scenario order): TX_{k+1} from state_{k+1} (a vehicle builds it before it decodes RX_k,
    node.process), then RX_k heard (MAC sensing; the application gets its frames in ms k+1), its

@@ -6,7 +6,7 @@ A `ChannelSpec` is the plain description (node ids, oscillators, starting veloci
 `ChannelScene` keeps the state that runs on from subframe to subframe (shadowing, one fading process
 and one delay/CFO path per ordered link) and computes, per subframe:
 
-- half duplex: a node that transmits receives nothing (`receivers`);
+- half duplex: a node that transmits receives nothing (`receivers`), nor does one off the road;
 - the large scale of every (transmitter, receiver) pair (`budget`): 3-D distance, path loss of the
   spec's model (`radio.channel.pathloss`: the distance, or the street legs for the Manhattan NLOS
   model) plus shadowing (one reciprocal `ShadowingField` seeded with the spec's seed, advanced in the
