@@ -134,7 +134,7 @@ class WorldConfig:
     or the SUMO-free 3-D kinematic world. Paper §4 defaults: 1500 m two-way highway, two lanes per
     direction, 5 m vehicles, accelerations in [-2.94, 4] m/s^2."""
 
-    kind: str = "none"  # none, sumo, kinematics
+    kind: str = "none"  # none, sumo, kinematics, trace
     interface: str = "libsumo"  # libsumo (in-process) or traci (sumo-gui, a remote SUMO)
     gui: bool = False  # sumo-gui through TraCI (needs a display)
     traci_host: str = ""  # attach to a SUMO already running there (started with --remote-port)
@@ -149,10 +149,14 @@ class WorldConfig:
     accel_limits_mps2: tuple[float, float] = (-2.94, 4.0)
     trajectory_every_ms: int = 10
     control_period_ms: int = 10  # vehicles command an acceleration every this many steps (held between)
+    trace_file: str = ""  # kind "trace": t_ms,vehicle,x_m,y_m,z_m rows (sumo_bridge.trace; relative to the scenario)
 
     def _validate(self, at: str) -> None:
         _require(1 <= self.control_period_ms <= 1000, f"{at}.control_period_ms", "must be in 1..1000")
-        _require(self.kind in ("none", "sumo", "kinematics"), f"{at}.kind", "must be 'none', 'sumo' or 'kinematics'")
+        _require(self.kind in ("none", "sumo", "kinematics", "trace"), f"{at}.kind",
+                 "must be 'none', 'sumo', 'kinematics' or 'trace'")
+        _require(bool(self.trace_file) == (self.kind == "trace"), f"{at}.trace_file",
+                 "a trace world needs its trace_file" if self.kind == "trace" else "only a trace world reads a trace_file")
         _require(self.interface in ("libsumo", "traci"), f"{at}.interface", "must be 'libsumo' or 'traci'")
         _require(not self.traci_host or self.interface == "traci", f"{at}.traci_host", "needs interface = 'traci'")
         _require(0 < self.traci_port < 65536, f"{at}.traci_port", "must be a TCP port")
@@ -162,7 +166,7 @@ class WorldConfig:
         low, high = self.accel_limits_mps2
         _require(low < 0 < high, f"{at}.accel_limits_mps2", "must be [low, high] with low < 0 < high")
         _require(self.trajectory_every_ms >= 1, f"{at}.trajectory_every_ms", "must be at least 1")
-        for name in ("net_file", "route_file", "sumocfg_file"):
+        for name in ("net_file", "route_file", "sumocfg_file", "trace_file"):
             path = getattr(self, name)
             _require(not path or Path(path).is_file(), f"{at}.{name}", f"no such file: {path}")
         _require(not (self.sumocfg_file and self.net_file), f"{at}.sumocfg_file", "give a sumocfg_file or a net_file, not both")
@@ -307,6 +311,9 @@ class VehicleConfig:
     processing_latency_ms: int = 0  # the paper's timing misalignment: packets built this late
     traffic: TrafficConfig | None = None  # None: the scenario's [traffic]
     controller: str = "none"  # none, or gap_keeping ([control]) when a world moves the vehicles
+    depart_ms: int = 0  # SUMO: enters the road at this subframe (its platoon placement), absent before
+    # (a SUMO vehicle in no platoon is the scenario route file's vehicle "v<id>": SUMO drives it, from its
+    # departure there to its arrival)
 
     def position_at(self, subframe: int) -> tuple[float, float, float]:
         """Position (m) at the start of a subframe, moving at constant velocity (no bridge)."""
@@ -325,6 +332,7 @@ class VehicleConfig:
         _require(abs(self.cfo_ppm) <= 10, f"{at}.cfo_ppm", "must be within +-10 ppm")
         _require(0 <= self.processing_latency_ms <= 100, f"{at}.processing_latency_ms", "must be in 0..100")
         _require(self.controller in ("none", "gap_keeping"), f"{at}.controller", "must be 'none' or 'gap_keeping'")
+        _require(0 <= self.depart_ms <= 86_400_000, f"{at}.depart_ms", "must be in 0..86400000 (a day)")
 
 
 @dataclass(frozen=True)
@@ -357,6 +365,12 @@ class Scenario:
         world = self.world
         _require(self.highway.density_veh_per_km == 0 or world.kind == "none", "highway.density_veh_per_km",
                  "the generated road moves its vehicles at constant velocity: world.kind must be 'none'")
+        for i, v in enumerate(self.vehicles):
+            _require(v.depart_ms == 0 or world.kind == "sumo", f"vehicles[{i}].depart_ms",
+                     "a later departure needs world.kind = 'sumo' (a trace gives its own presence)")
+        if world.kind == "trace":
+            self._validate_trace()
+            return
         if world.kind == "none":
             _require(not self.platoons, "platoons", "need a world (world.kind = 'sumo' or 'kinematics')")
             for i, v in enumerate(self.vehicles):
@@ -368,7 +382,14 @@ class Scenario:
                 _require(v in ids, f"platoons[{i}].vehicles", f"no vehicle {v} (ids {ids})")
         _require(len(placed) == len(set(placed)), "platoons", "a vehicle is in two platoons")
         missing = sorted(set(ids) - set(placed))
-        _require(not missing, "platoons", f"vehicle(s) {missing} are in no platoon: a world places every vehicle")
+        from_files = world.kind == "sumo" and bool(world.route_file or world.sumocfg_file)
+        _require(not missing or from_files, "platoons", f"vehicle(s) {missing} are in no platoon: a world places every "
+                 "vehicle (in SUMO, a vehicle of no platoon is the route file's vehicle v<id>: give a route_file)")
+        for i, v in enumerate(self.vehicles):
+            if v.id in missing:  # SUMO's own: it drives it, from the departure its route file gives
+                _require(v.depart_ms == 0, f"vehicles[{i}].depart_ms", "the route file gives this vehicle's departure")
+                _require(v.controller == "none", f"vehicles[{i}].controller",
+                         "SUMO drives a route file's vehicle: it takes no commands")
         if self.app.mode != "none":
             _require(world.kind == "sumo", "app.mode", "the platoon application needs world.kind = 'sumo'")
             platoon = self.app_platoon()
@@ -391,6 +412,20 @@ class Scenario:
                          f"beyond the {world.length_m:g} m road")
                 _require(tail >= 0, f"{at_p}.leader_start_m",
                          f"too small: the platoon's last vehicle would start {-tail:.1f} m before the road begins")
+
+    def _validate_trace(self) -> None:
+        """A trace moves every vehicle itself: no platoons, controllers or application, and a file that
+        reads as a trace of these vehicles (sumo_bridge.trace names the line and column)."""
+        from sumo_bridge.trace import Trace
+
+        _require(not self.platoons, "platoons", "a trace world moves the vehicles itself: no platoons")
+        for i, v in enumerate(self.vehicles):
+            _require(v.controller == "none", f"vehicles[{i}].controller", "a trace vehicle is not commanded")
+        _require(self.app.mode == "none", "app.mode", "the platoon application needs world.kind = 'sumo'")
+        try:
+            Trace(self.world.trace_file, [v.id for v in self.vehicles])
+        except ValueError as error:
+            raise ScenarioError(f"world.trace_file: {error}") from None
 
     def _validate_traffic(self) -> None:
         """Every vehicle's traffic fits the pool: its subchannel exists and its payload (every size of
@@ -507,7 +542,9 @@ class Scenario:
                 front = v
         vehicles = []
         for v in self.vehicles:
-            front, profile, placement = by_id[v.id]
+            front, profile, placement = by_id.get(v.id, (-1, None, None))  # a trace: no platoons
+            if v.depart_ms:
+                placement = dataclasses.replace(placement, depart_ms=v.depart_ms)
             vehicles.append(VehicleSpec(vehicle=v.id, accel_limits_mps2=world.accel_limits_mps2, profile=profile,
                                         front=front, placement=placement, position_m=v.position_m,
                                         velocity_mps=v.velocity_mps))
@@ -516,7 +553,7 @@ class Scenario:
                          gui=world.gui, traci_host=world.traci_host, traci_port=world.traci_port,
                          length_m=world.length_m, lanes_per_direction=world.lanes_per_direction,
                          two_way=world.two_way, net_file=world.net_file, route_file=world.route_file,
-                         sumocfg_file=world.sumocfg_file)
+                         sumocfg_file=world.sumocfg_file, trace_file=world.trace_file)
 
     def spin_wait_s(self) -> float:
         """How long a process spins (radio.iq.spin_until_readable) before it blocks: run.wait resolved.
@@ -720,7 +757,7 @@ def load(source: str | Path | dict, overrides: list[str] = ()) -> Scenario:
         document.setdefault("name", re.sub(r"[^A-Za-z0-9._-]", "_", path.stem).lstrip(".")[:MAX_NAME_CHARS] or "scenario")
         world = document.get("world")
         if isinstance(world, dict):  # SUMO files are named relative to the scenario file
-            for name in ("net_file", "route_file", "sumocfg_file"):
+            for name in ("net_file", "route_file", "sumocfg_file", "trace_file"):
                 if isinstance(world.get(name), str) and world[name] and not Path(world[name]).is_absolute():
                     world[name] = str(path.parent / world[name])
     for text in overrides:

@@ -29,6 +29,7 @@ from sumo_bridge.network import Placement, build_highway, sumo_binary, sumo_id, 
 from sumo_bridge.protocol import WorldState
 from sumo_bridge.world import STEP_S, WorldSpec
 
+_NO_ROWS = np.zeros(0, np.int64)
 # What the bridge reads of each vehicle each step, in this order.
 _READ = (VAR_POSITION3D, VAR_SPEED, VAR_ANGLE, VAR_LANE_ID, VAR_LANEPOSITION)
 
@@ -49,7 +50,11 @@ class SumoWorld:
         self._sid = [sumo_id(v) for v in self.ids]
         self._row = {v: i for i, v in enumerate(self.ids)}
         self._profiles = [(i, v.profile) for i, v in enumerate(spec.vehicles) if v.profile is not None]
-        self._commanded = {v.vehicle for v in spec.vehicles if v.profile is None}
+        self._commanded = {v.vehicle for v in spec.vehicles if v.profile is None and v.placement is not None}
+        # Vehicles of the scenario's route file (no placement): SUMO drives them, they change lanes, and
+        # their departures are SUMO's (asked for every step while any has yet to come).
+        self._sumo_driven = np.array([v.placement is None for v in spec.vehicles])
+        self._driven_sid = {sumo_id(v.vehicle) for v in spec.vehicles if v.placement is None}
         self._low = np.array([v.accel_limits_mps2[0] for v in spec.vehicles])
         self._high = np.array([v.accel_limits_mps2[1] for v in spec.vehicles])
         self._held = np.zeros(len(self.ids))
@@ -63,14 +68,30 @@ class SumoWorld:
         self._label = None
         self.traci_port: int | None = None  # the TraCI port of a SUMO we started
         self.k = 0
+        # Presence (protocol `present`): rows on the road now, in scenario order, and their SUMO ids.
+        self._row_of_sid = {s: i for i, s in enumerate(self._sid)}
+        self._depart_ms = [v.placement.depart_ms if isinstance(v.placement, Placement) else None
+                           for v in spec.vehicles]
+        self._present = np.zeros(len(self.ids), bool)
+        self._rows = np.zeros(0, np.int64)
+        self._present_sid: list[str] = []
+        self._entered = _NO_ROWS  # rows that entered in the last step (their accel is 0)
+        self._gone: set[int] = set()  # vehicles that arrived (SUMO removed them)
+        self._departures = {d for d in self._depart_ms if d}  # steps at which vehicles of ours depart
+        self._awaited = set(self._driven_sid)  # route-file vehicles not yet departed
+        self._set_rows, self._set_sid = _NO_ROWS, []
+        self._position = np.zeros((len(self.ids), 3))  # last known positions: an absent vehicle's placeholder
+        self._heading = np.zeros(len(self.ids))
 
     # -- starting -----------------------------------------------------------------------------------
     def _inputs(self) -> list[str]:
         """SUMO's input options: the scenario's files, or the built highway, plus the platoons."""
         spec = self.spec
-        placements = [v.placement for v in spec.vehicles]
+        placements = [v.placement for v in spec.vehicles if v.placement is not None]
         if any(not isinstance(p, Placement) for p in placements):
-            raise ValueError("every vehicle of a SUMO world needs a placement")
+            raise ValueError("a vehicle's placement must be a sumo_bridge.network.Placement")
+        if len(placements) < len(spec.vehicles) and not (spec.route_file or spec.sumocfg_file):
+            raise ValueError("a vehicle without a placement comes from the scenario's route file: there is none")
         routes = str(write_routes(self.work_dir / "platoons.rou.xml", placements, spec.vehicle_length_m))
         if spec.sumocfg_file:
             # Our vehicles ride in as an additional file, keeping the configuration's own.
@@ -93,7 +114,7 @@ class SumoWorld:
                 "--seed", str(self.spec.seed), "--no-step-log", "true", *self.spec.extra_sumo_args]
 
     def start(self) -> WorldState:
-        """Load SUMO, insert the platoons (SUMO's first step), hand the vehicles to the bridge."""
+        """Load SUMO, insert the vehicles departing at 0 (SUMO's first step), hand them to the bridge."""
         spec = self.spec
         self.work_dir.mkdir(parents=True, exist_ok=True)
         if (spec.net_file or spec.route_file or spec.sumocfg_file) and not spec.traci_host:
@@ -126,19 +147,46 @@ class SumoWorld:
         except Exception as exc:  # libsumo.TraCIException, traci.FatalTraCIError: SUMO's message
             self.close()
             raise SumoError(f"SUMO: {_message(exc)}") from None
-        present = set(self._sim.vehicle.getIDList())
-        missing = [v for v, s in zip(self.ids, self._sid) if s not in present]
-        if missing:
-            self.close()
-            raise SumoError(f"SUMO did not insert vehicle(s) {missing}: check the placements against the network")
-        for s in self._sid:
-            self._sim.vehicle.setSpeedMode(s, 0)
-            self._sim.vehicle.setLaneChangeMode(s, 0)
+        self._update_presence(set(self._sim.vehicle.getIDList()), ())
+        return self._read()
+
+    def _update_presence(self, departed, arrived) -> None:
+        """Take the step's departed and arrived SUMO ids: a departed vehicle of ours gets speed mode and
+        lane-change mode 0 (the bridge alone drives it from now on) and, over TraCI, its subscription; a
+        vehicle due by now (its depart_ms) that SUMO did not insert is an error."""
+        rows = self._row_of_sid
+        entered = [rows[s] for s in departed if s in rows]
+        left = [rows[s] for s in arrived if s in rows]
+        for row in entered:
+            s = self._sid[row]
+            if s not in self._driven_sid:
+                self._sim.vehicle.setSpeedMode(s, 0)
+                self._sim.vehicle.setLaneChangeMode(s, 0)
             if not self._getters:  # TraCI
                 # Over TraCI one subscription answer per step beats six round trips per vehicle; in
                 # libsumo direct calls are cheaper than building the subscription maps.
                 self._sim.vehicle.subscribe(s, _READ)
-        return self._read()
+        if entered or left:
+            present = self._present.copy()
+            present[entered] = True
+            present[left] = False
+            present.flags.writeable = False
+            self._present = present
+            self._entered = np.array(entered, np.int64)
+            self._rows = np.flatnonzero(present)
+            self._present_sid = [self._sid[r] for r in self._rows.tolist()]
+            commanded = ~self._sumo_driven[self._rows]
+            self._set_rows = self._rows[commanded]  # the vehicles whose speed the bridge sets
+            self._set_sid = [s for s, c in zip(self._present_sid, commanded.tolist()) if c]
+            self._last_lanes = None  # a new set of vehicles: every lane id is read again
+        self._gone.update(self.ids[r] for r in left)
+        self._awaited.difference_update(self._sid[r] for r in entered)
+        due = [v for v, d, here in zip(self.ids, self._depart_ms, self._present.tolist())
+               if d is not None and d <= self.k and not here and v not in self._gone]
+        if due:
+            self.close()
+            raise SumoError(f"SUMO did not insert vehicle(s) {due} at their departure: check the placements "
+                            "against the network")
 
     def _check_not_listening(self) -> None:
         """SUMO's TraCI server binds every interface (INADDR_ANY is hard-coded in its
@@ -169,7 +217,8 @@ class SumoWorld:
             if accel is None:
                 continue
             if vehicle not in self._commanded:
-                raise ValueError(f"vehicle {vehicle} follows its profile; it takes no commanded acceleration")
+                raise ValueError(f"vehicle {vehicle} follows its profile (or SUMO drives it); it takes no "
+                                 "commanded acceleration")
             if not isinstance(accel, (int, float)):
                 raise ValueError(f"vehicle {vehicle}: SUMO takes one longitudinal acceleration, got {accel!r}")
             self._held[self._row[vehicle]] = accel
@@ -181,68 +230,110 @@ class SumoWorld:
         speeds = np.maximum(self._speed + accel * STEP_S, 0.0)
         set_speed = self._set_speed or self._sim.vehicle.setSpeed
         try:
-            for s, v in zip(self._sid, speeds.tolist()):
+            # Only vehicles on the road: one not yet departed or already arrived is unknown to SUMO.
+            for s, v in zip(self._set_sid, speeds[self._set_rows].tolist() if self._set_rows.size < speeds.size
+                            else speeds.tolist()):
                 set_speed(s, v)
             self._sim.simulationStep()
+            # Our departures are known (depart_ms): SUMO's list is asked for at those steps only, and
+            # every step while a vehicle of the route file has yet to depart.
+            departed = (self._sim.simulation.getDepartedIDList()
+                        if self.k + 1 in self._departures or self._awaited else ())
         except Exception as exc:
             raise SumoError(f"SUMO at step {self.k + 1}: {_message(exc)}") from None
         self.k += 1
+        if self._entered.size:
+            self._entered = _NO_ROWS
+        if departed:
+            self._update_presence(departed, ())
         return self._read()
 
     def _fetch(self) -> list[list]:
-        """Columns [positions, speeds, angles, lane ids, lane positions], vehicles in scenario order."""
-        vehicle = self._sim.vehicle
+        """Columns [positions, speeds, angles, lane ids, lane positions] of the vehicles on the road, in
+        scenario order. A vehicle SUMO removed in the last step (it reached the end of its route) makes
+        the read fail: it has left, and the read is done again without it (asking SUMO for its arrivals
+        every step would cost more than the read: 25 % of the bridge's steps/s with 32 vehicles)."""
         try:
-            if self._getters:  # libsumo
-                position, speed, angle, lane_id, lane_pos = self._getters
-                sid = self._sid
-                columns = [list(map(position, sid)), list(map(speed, sid)), list(map(angle, sid)), None,
-                           list(map(lane_pos, sid))]
-                # Lane changes are off, so a vehicle is on a new lane exactly when its lane position
-                # went down (it starts the next lane near 0): only then is its lane id read again.
-                last = self._last_lanes
-                if last is None:
-                    columns[3] = list(map(lane_id, sid))
-                else:
-                    columns[3] = [lid if pos >= last_pos else lane_id(s)
-                                  for s, pos, lid, last_pos in zip(sid, columns[4], *last)]
-                self._last_lanes = (columns[3], columns[4])
-                return columns
-            results = vehicle.getAllSubscriptionResults()
-            return [[results[s][var] for s in self._sid] for var in _READ]
-        except Exception as exc:  # KeyError (TraCI) or SUMO's own, e.g. a vehicle that left
-            present = set(vehicle.getIDList())
-            gone = [v for v, s in zip(self.ids, self._sid) if s not in present]
-            if gone:
-                raise SumoError(f"vehicle(s) {gone} left the network at step {self.k}") from None
+            return self._read_columns()
+        except Exception as exc:  # KeyError (TraCI) or SUMO's own: a vehicle that left
+            present = set(self._sim.vehicle.getIDList())
+            gone = [s for s in self._present_sid if s not in present]
+            if not gone:
+                raise SumoError(f"SUMO at step {self.k}: {_message(exc)}") from None
+        self._update_presence((), gone)
+        try:
+            return self._read_columns()
+        except Exception as exc:
             raise SumoError(f"SUMO at step {self.k}: {_message(exc)}") from None
 
+    def _read_columns(self) -> list[list]:
+        """_fetch's columns, read from SUMO (an exception if a vehicle we read is gone)."""
+        vehicle = self._sim.vehicle
+        if self._getters:  # libsumo
+            position, speed, angle, lane_id, lane_pos = self._getters
+            sid = self._present_sid
+            columns = [list(map(position, sid)), list(map(speed, sid)), list(map(angle, sid)), None,
+                       list(map(lane_pos, sid))]
+            # Lane changes are off, so a vehicle is on a new lane exactly when its lane position
+            # went down (it starts the next lane near 0): only then is its lane id read again.
+            last = self._last_lanes
+            if last is None or self._driven_sid:  # SUMO's vehicles change lanes: read every step
+                columns[3] = list(map(lane_id, sid))
+            else:
+                columns[3] = [lid if pos >= last_pos else lane_id(s)
+                              for s, pos, lid, last_pos in zip(sid, columns[4], *last)]
+            self._last_lanes = (columns[3], columns[4])
+            return columns
+        results = vehicle.getAllSubscriptionResults()
+        return [[results[s][var] for s in self._present_sid] for var in _READ]
+
     def _read(self) -> WorldState:
+        """The state of the vehicles on the road, in their rows; an absent vehicle's row keeps where it
+        was last (zeros before it entered), at rest, lane -1, no gap, no front: placeholders nobody uses."""
         position, speed, angle, lane_ids, lane_pos = self._fetch()
-        n = len(speed)
-        position = np.fromiter(chain.from_iterable(position), float, 3 * n).reshape(n, 3)
+        m = len(speed)
+        n = len(self.ids)
+        everyone = m == n
+        ids = self._ids if everyone else self._ids[self._rows]
+        position = np.fromiter(chain.from_iterable(position), float, 3 * m).reshape(m, 3)
         speed = np.array(speed, dtype=float)
         heading = np.radians(90.0 - np.array(angle, dtype=float))  # SUMO: 0 = north, clockwise
         lanes = self._lane_index
         for lane_id in lane_ids:
             if lane_id not in lanes:
                 lanes[lane_id] = (len(lanes), int(lane_id.rpartition("_")[2]))  # (key, index within its edge)
-        keys, lane = np.array([lanes[i] for i in lane_ids], dtype=np.int32).T
+        keys, lane = np.array([lanes[i] for i in lane_ids], dtype=np.int32).reshape(m, 2).T
         lane_pos = np.array(lane_pos, dtype=float)
         # Sort by (lane, position along it); each vehicle's front is the next one in its lane.
         order = np.lexsort((lane_pos, keys))
         behind, ahead = order[:-1], order[1:]
         same = keys[behind] == keys[ahead]
         behind, ahead = behind[same], ahead[same]
-        gap = np.full(n, math.nan)
+        gap = np.full(m, math.nan)
         gap[behind] = lane_pos[ahead] - self.spec.vehicle_length_m - lane_pos[behind]
-        front = np.full(n, -1, dtype=np.int32)
-        front[behind] = self._ids[ahead]
+        front = np.full(m, -1, dtype=np.int32)
+        front[behind] = ids[ahead]
+        if everyone:
+            self._position, self._heading = position, heading  # the last known, should one leave
+        else:  # the rows of the vehicles on the road, placeholders in the others (copies: states are shared)
+            rows = self._rows
+            self._position, self._heading = self._position.copy(), self._heading.copy()
+            self._position[rows] = position
+            self._heading[rows] = heading
+            position, heading = self._position, self._heading
+            full = np.zeros(n)
+            full[rows] = speed
+            speed = full
+            lane, gap, front = _scatter(rows, n, lane, -1), _scatter(rows, n, gap, math.nan), _scatter(rows, n, front, -1)
         collisions = ()
         if self._sim.simulation.getCollidingVehiclesNumber():
             collisions = tuple((_vehicle(c.collider), _vehicle(c.victim)) for c in self._sim.simulation.getCollisions())
         # SUMO's own getAcceleration is this same difference of its speeds over the step (one read less)
         accel = (speed - self._speed) / STEP_S if self.k else np.zeros(n)
+        if self._entered.size:
+            accel[self._entered] = 0.0  # inserted this step at its depart speed: no step behind it
+        if not everyone:
+            accel[~self._present] = 0.0
         self._speed = speed
         velocity = np.zeros((n, 3))
         velocity[:, 0] = speed * np.cos(heading)
@@ -251,6 +342,7 @@ class SumoWorld:
             k=self.k, ids=self._ids, position_m=position, velocity_mps=velocity,
             speed_mps=speed, accel_mps2=accel,
             heading_rad=heading, lane=lane, gap_m=gap, front=front, collisions=collisions,
+            present=self._present,
         )
         return state
 
@@ -261,6 +353,13 @@ class SumoWorld:
             except Exception:  # SUMO already gone (killed, GUI closed): nothing left to release
                 pass
             self._sim = None
+
+
+def _scatter(rows: np.ndarray, n: int, values: np.ndarray, fill) -> np.ndarray:
+    """values in `rows` of an n-long array of `fill`."""
+    out = np.full(n, fill, dtype=values.dtype)
+    out[rows] = values
+    return out
 
 
 def _free_loopback_port() -> int:
