@@ -15,13 +15,14 @@ Each subframe k follows the testbed's order exactly, so the two levels differ on
    node.process), then RX_k heard (MAC sensing; the application gets its frames in ms k+1), its
    statuses of ms k+1 logged, and on a control step its command_{k+1}.
 
-Many vehicles, one process (`batched`, the default): a vehicle with an application goes through its
-stack every ms, as in its process. The others (traffic generator, MAC) do nothing most ms, so
-- their `next_transmission` is called only at their `VehicleStack.wakeup` subframes (the traffic's next
-  packet, the MAC's next reserved subframe; the calls in between would change nothing);
-- their hearing is done for all of them at once: the subframe's sensing goes into one SensingBuffers
-  array that their MACs read (node.mac.record_sensing, the code SpsMac.observe runs), the CBR is their
-  MAC's own, and their log rows are the ones VehicleStack.hear writes, formatted many at a time.
+Many vehicles, one process (`batched`, the default): a vehicle with an application builds its TX
+every ms, as in its process. The others (traffic generator, MAC) do nothing most ms, so their
+`next_transmission` is called only at their `VehicleStack.wakeup` subframes (the traffic's next
+packet, the MAC's next reserved subframe; the calls in between would change nothing). Every vehicle's
+hearing is done at once: the subframe's sensing goes into one SensingBuffers array that their MACs
+read (node.mac.record_sensing, the code SpsMac.observe runs), the CBR is their MAC's own, their log
+rows are the ones VehicleStack.hear writes, formatted many at a time, and an application vehicle takes
+the blocks it decoded (VehicleStack.deliver_block, as hear does).
 `batched=False` sends every vehicle through its stack every ms; a test checks both give the same files.
 
 The run directory is the testbed's: scenario.json, vehicle-<id>.csv, status-<id>.csv and app-<id>.json,
@@ -146,12 +147,17 @@ class SystemLevel:
         self.scene = ChannelScene(scenario.channel_spec())
         self.phy = SubframeAbstraction(self.scene, pool, numerology_for_bandwidth(scenario.radio.bandwidth_mhz),
                                        scenario.radio.inband_emission, scenario.radio.tx_power_dbm)
-        # Vehicles heard and scheduled together (no application), and those with a MAC among them.
+        # Vehicles scheduled together (no application: batch) or each every ms (single). Batched, every
+        # vehicle is heard together (sensing, CBR and log rows at once); an application vehicle then
+        # takes its decoded blocks itself (VehicleStack.deliver_block).
         self.batch = np.array([i for i, s in enumerate(self.stacks) if batched and s.app is None], np.int64)
         self.single = [i for i, s in enumerate(self.stacks) if not (batched and s.app is None)]
-        self.batch_mac = np.array([i for i in self.batch if self.stacks[i].mac is not None], np.int64)
-        self._in_batch = np.zeros(len(self.ids), bool)
+        self.hearing = np.arange(len(self.ids)) if batched else np.zeros(0, np.int64)
+        self.batch_mac = np.array([i for i in self.hearing if self.stacks[i].mac is not None], np.int64)
+        self._in_batch = np.zeros(len(self.ids), bool)  # scheduled together
         self._in_batch[self.batch] = True
+        self._heard_together = np.zeros(len(self.ids), bool)
+        self._heard_together[self.hearing] = True
         self._has_mac = np.zeros(len(self.ids), bool)
         self._has_mac[self.batch_mac] = True
         self._all_batch_mac = self.batch_mac.size == len(self.ids)
@@ -236,16 +242,20 @@ class SystemLevel:
                 deliver_k = k + 1 if k < last else k
                 for i in self.single:
                     stack = self.stacks[i]
-                    for row in stack.hear(k, outcome.reception(i), deliver_k):
-                        self.logs.add(i, log_line(row))
+                    if self.hearing.size:  # heard with the others below; its frames now, as hear() would
+                        for block in outcome.delivered(i):
+                            stack.deliver_block(deliver_k, block)
+                    else:
+                        for row in stack.hear(k, outcome.reception(i), deliver_k):
+                            self.logs.add(i, log_line(row))
                     if i in status_files and k < last:
                         status_files[i][1].writerows(stack.status_rows(k + 1))
                     if world is not None and k + 1 < last and (k + 1) % period == 0:
                         commands[self.ids[i]] = stack.command(following)
-                if self.batch.size:
+                if self.hearing.size:
                     self._hear_batch(k, outcome, sent)
-                    if world is not None and k + 1 < last and (k + 1) % period == 0:
-                        commands.update({self.ids[i]: self.stacks[i].command(following) for i in self.batch})
+                if self.batch.size and world is not None and k + 1 < last and (k + 1) % period == 0:
+                    commands.update({self.ids[i]: self.stacks[i].command(following) for i in self.batch})
                 state = following
                 self.cost_s += time.perf_counter() - t0
                 self.completed = k + 1
@@ -340,7 +350,7 @@ class SystemLevel:
                 self.logs.add(i, log_line(cbr_row(k, cbr)))
         receivers, rx, tx, ok, rsrp = outcome.receivers, outcome.rx, outcome.tx, outcome.crc_ok, outcome.rsrp_mw
         if not self._all_batch_mac:  # the decoded SCIs of the batched receivers only
-            keep = self._in_batch[receivers][rx]
+            keep = self._heard_together[receivers][rx]
             rx, tx, ok, rsrp = rx[keep], tx[keep], ok[keep], rsrp[keep]
         rsrp_dbm = rsrps_to_dbm(rsrp)
         # Per transmission on air (scenario order): sender id, seq, subchannel, created, L_subCH, reservation.
@@ -348,7 +358,7 @@ class SystemLevel:
         rx_nodes = receivers[rx]
         if self.batch_mac.size:
             # As sensing_report and SpsMac.observe_mw take it: S-RSSI in mW, SCIs by their first subchannel.
-            listening = slice(None) if self._all_batch_mac else self._in_batch[receivers] & self._has_mac[receivers]
+            listening = slice(None) if self._all_batch_mac else self._heard_together[receivers] & self._has_mac[receivers]
             mine = slice(None) if self._all_batch_mac else self._has_mac[rx_nodes]
             t = tx[mine]
             record_sensing(self.buffers, receivers[listening], k, outcome.s_rssi_mw[listening],

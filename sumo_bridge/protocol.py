@@ -113,10 +113,21 @@ class WorldState:
 
     def index(self, vehicle: int) -> int:
         """Row of a vehicle id (ProtocolError if the state has no such vehicle)."""
-        rows = np.flatnonzero(self.ids == vehicle)
-        if rows.size != 1:
+        global _ROWS
+        ids, rows = _ROWS
+        if ids is not self.ids:  # a world sends one ids array every step: the look-up is built once
+            rows = {v: i for i, v in enumerate(self.ids.tolist())}
+            if len(rows) != len(self.ids):
+                rows = {}  # ids repeated: no row is one vehicle's, every look-up fails
+            _ROWS = (self.ids, rows)
+        row = rows.get(vehicle)
+        if row is None:
             raise ProtocolError(f"no vehicle {vehicle} in the state (ids {self.ids.tolist()})", field="ids")
-        return int(rows[0])
+        return row
+
+
+# WorldState.index's last ids array and its rows by vehicle id
+_ROWS: tuple = (None, {})
 
 
 @dataclass(frozen=True)

@@ -597,6 +597,24 @@ class SubframeOutcome:
         self.rsrp_mw = np.zeros(0)
         self.layouts = []
         self._noise_floor = abstraction._noise_floor
+        self._blocks: dict[int, bytes] = {}  # delivered()'s packed transport blocks, by transmission
+
+    def delivered(self, node_index: int) -> list[bytes]:
+        """The transport blocks one node decoded with their CRC passed, as bytes (np.packbits of each, as
+        a vehicle stack delivers a SubframeReception's), in reception order; each packed once per
+        subframe however many decode it."""
+        c = int(np.searchsorted(self.receivers, node_index))
+        if c == self.receivers.size or self.receivers[c] != node_index or self.idle[c]:
+            return []
+        lo, hi = np.searchsorted(self.rx, [c, c + 1])
+        out = []
+        for t, ok in zip(self.tx[lo:hi].tolist(), self.crc_ok[lo:hi].tolist()):
+            if ok:
+                block = self._blocks.get(t)
+                if block is None:
+                    block = self._blocks[t] = np.packbits(self.on_air[t][1].transport_block).tobytes()
+                out.append(block)
+        return out
 
     def reception(self, node_index: int) -> SubframeReception | None:
         """What one node received (None: it transmitted, half duplex), as the IQ receiver reports it."""

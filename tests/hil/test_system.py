@@ -34,6 +34,21 @@ def test_batched_vehicles_write_the_files_their_stacks_would(tmp_path):
     assert {"tx", "rx", "cbr", "end"} <= events
 
 
+@pytest.mark.parametrize("mode", ["predictive", "baseline"])
+def test_platoon_application_batched_writes_what_its_stacks_would(tmp_path, mode):
+    # The application vehicles heard with the others (sensing, CBR, rows at once, their decoded blocks
+    # delivered after) against each through VehicleStack.hear every ms: the same logs, statuses and
+    # application summaries, over real SUMO.
+    scenario = load(SCENARIOS / "hil3.toml", ['radio.phy="abstract"', "run.duration_ms=1500", f"app.mode={mode}"])
+    for batched in (True, False):
+        SystemLevel(scenario, tmp_path / str(batched), batched).run()
+    files = sorted(p.name for p in (tmp_path / "True").iterdir() if p.is_file())
+    assert {"status-2.csv", "app-2.json", "vehicle-3.csv"} <= set(files)
+    assert not [f for f in files if not filecmp.cmp(tmp_path / "True" / f, tmp_path / "False" / f, shallow=False)]
+    summary = json.loads((tmp_path / "True" / "app-1.json").read_text())
+    assert sum(summary["destination"].values()) > 0  # the leader got its followers' frames
+
+
 def test_same_seed_same_run_directory(tmp_path):
     scenario = dense(20, 400)
     for name in ("a", "b"):

@@ -95,3 +95,20 @@ def test_a_state_without_presence_is_rejected_naming_it():
     with pytest.raises(ProtocolError) as error:
         state_from_message(message)
     assert error.value.field == "present"
+
+
+def test_index_finds_every_vehicle_and_names_a_missing_or_repeated_id():
+    state = _state(5)
+    assert [state.index(v) for v in (5, 1, 3)] == [4, 0, 2]
+    assert state.index(np.int64(2)) == 1  # an id as numpy gives it
+    with pytest.raises(ProtocolError, match="no vehicle 9"):
+        state.index(9)
+    other = _state(3)  # another state's ids array: its own rows
+    assert other.index(3) == 2
+    with pytest.raises(ProtocolError, match="no vehicle 4"):
+        other.index(4)
+    repeated = _state(3)
+    repeated.ids[:] = [1, 1, 2]
+    repeated = WorldState(**{**repeated.__dict__, "ids": repeated.ids.copy()})
+    with pytest.raises(ProtocolError, match="no vehicle 1"):
+        repeated.index(1)
