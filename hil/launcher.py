@@ -262,7 +262,7 @@ def write_results(scenario: Scenario, run_dir: Path, code: int, completed: int, 
     status = compute_status_metrics(scenario, run_dir)
     if status is not None:
         metrics["status"] = status
-        followers = [int(f) for f in status["followers"]]
+        followers = status["platoons"][str(status["leader"])]["followers"]  # the first platoon's view
         if followers:
             plot_status(run_dir, status["leader"], followers, run_dir / "status.png", scenario.name)
     if collisions is not None:

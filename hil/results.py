@@ -934,22 +934,56 @@ def compute_status_metrics(scenario, run_dir: Path) -> dict | None:
     and the largest shortfall from the desired gap (the minimum safe distance of §4) over the 1 ms
     true gaps of its status log, from the first ms it had a command from the leader on
     (`gap_shortfall_from_ms`; before it, SUMO drove the vehicle, not the platoon: the start-up).
-    The leader's own transmissions and messages per second are under "leader_channel"."""
+    "followers" holds every application platoon's followers; "platoons" each platoon's (by leader:
+    its followers, its leader's channel use, its worst shortfall, its pooled error) and "overall" the
+    same over all of them. "leader" and "leader_channel" are the first platoon's."""
     if scenario.app.mode == "none":
         return None
+    out = {"mode": scenario.app.mode, "leader": None, "followers": {}, "platoons": {}}
+    pooled = []
+    for platoon in scenario.app_platoons():
+        followers, errors, leader_channel = _platoon_status(scenario, run_dir, platoon)
+        if followers is None:
+            continue
+        out["followers"].update(followers)
+        if out["leader"] is None:
+            out["leader"], out["leader_channel"] = platoon[0], leader_channel
+        out["platoons"][str(platoon[0])] = {"followers": [int(f) for f in followers], "leader_channel": leader_channel,
+                                            **_pooled(followers.values(), errors)}
+        pooled.append((list(followers.values()), errors))
+    if out["leader"] is None:
+        return None
+    out["overall"] = _pooled([f for fs, _ in pooled for f in fs], np.concatenate([e for _, e in pooled]))
+    return out
+
+
+def _pooled(followers, errors: np.ndarray) -> dict:
+    """A group of followers' figures together: the worst gap shortfall (the minimum safe distance),
+    the recovery error over all their ms, their mean status packets per second."""
+    followers = list(followers)
+    shortfalls = [f["max_gap_shortfall_m"] for f in followers if math.isfinite(f["max_gap_shortfall_m"])]
+    rates = [f["status_packets_per_s"] for f in followers if math.isfinite(f["status_packets_per_s"])]
+    return {"max_gap_shortfall_m": max(shortfalls) if shortfalls else math.nan,
+            "error_mean": float(errors.mean()) if errors.size else math.nan,
+            "error_p95": float(np.percentile(errors, 95)) if errors.size else math.nan,
+            "status_packets_per_s": float(np.mean(rates)) if rates else math.nan}
+
+
+def _platoon_status(scenario, run_dir: Path, platoon) -> tuple[dict | None, np.ndarray, dict]:
+    """One application platoon's followers' figures (compute_status_metrics), their pooled recovery
+    errors and its leader's channel use; (None, ...) without the leader's status log."""
     import json
 
-    platoon = scenario.app_platoon()
     leader = platoon[0]
     leader_path = run_dir / f"status-{leader}.csv"
     if not leader_path.exists():
-        return None
+        return None, np.zeros(0), {}
     by_vehicle = defaultdict(list)
     for row in _read_log(leader_path):
         by_vehicle[int(row["vehicle"])].append(row)
-    out = {"mode": scenario.app.mode, "leader": leader, "followers": {}}
     seconds = len(by_vehicle[platoon[1]]) / 1000 if len(platoon) > 1 else 0
-    out["leader_channel"] = _channel_use(run_dir, leader, seconds)
+    leader_channel = _channel_use(run_dir, leader, seconds)
+    followers, errors = {}, []
     for follower in platoon[1:]:
         path = run_dir / f"status-{follower}.csv"
         if not path.exists():
@@ -962,6 +996,7 @@ def compute_status_metrics(scenario, run_dir: Path) -> dict | None:
         d, v = _column(true, "d_m"), _column(true, "v_mps")
         d_hat, v_hat = _column(seen, "d_hat_m"), _column(seen, "v_hat_mps")
         error = np.abs(d_hat - d) + np.abs(v_hat - v)
+        errors.append(error)
         aligned = np.sum((_column(true, "d_hat_m") == d_hat) & (_column(true, "v_hat_mps") == v_hat))
         app_path = run_dir / f"app-{follower}.json"
         app = json.loads(app_path.read_text()) if app_path.exists() else {}
@@ -972,7 +1007,7 @@ def compute_status_metrics(scenario, run_dir: Path) -> dict | None:
         gaps = [float(r["d_m"]) for r in mine if int(r["k"]) >= from_ms]
         shortfall = scenario.control.desired_gap_m - min(gaps) if gaps else math.nan
         use = _channel_use(run_dir, follower, seconds)
-        out["followers"][str(follower)] = {
+        followers[str(follower)] = {
             "status_packets_per_s": sent.get("status", 0) / seconds if seconds else math.nan,
             "all_packets_per_s": use["transmissions_per_s"],
             "messages_per_s": use["messages_per_s"],
@@ -984,7 +1019,7 @@ def compute_status_metrics(scenario, run_dir: Path) -> dict | None:
             "max_gap_shortfall_m": float(shortfall),
             "gap_shortfall_from_ms": from_ms,
         }
-    return out
+    return followers, np.concatenate(errors) if errors else np.zeros(0), leader_channel
 
 
 def _channel_use(run_dir: Path, vehicle: int, seconds: float) -> dict:

@@ -272,6 +272,50 @@ class PlatoonConfig:
 
 
 @dataclass(frozen=True)
+class FleetConfig:
+    """Identical platoons on the built two-way highway (the paper's §4 multi-platoon road): with
+    count > 0 the loader makes the [[vehicles]] (ids 1..count x size) and the [[platoons]] itself.
+    Platoon p drives in slot p mod (2 x lanes): forward lane 0, backward lane 0, forward lane 1, ...;
+    the platoons of one slot follow each other spacing_m apart (last bumper to the next leader), the
+    first leader at first_leader_m."""
+
+    count: int = 0  # platoons; 0: none generated
+    size: int = 8  # vehicles per platoon, leader included
+    gap_m: float = 5.0  # bumper to bumper at the start
+    spacing_m: float = 50.0
+    speed_mps: float = 10.0
+    first_leader_m: float = 0.0  # 0: as far along the road as the slot's platoons fit
+    leader_profile: str = "constant"
+    profile_table: tuple[tuple[float, ...], ...] = ()
+
+    def _validate(self, at: str) -> None:
+        _require(0 <= self.count <= MAX_VEHICLES, f"{at}.count", f"must be in 0..{MAX_VEHICLES}")
+        _require(1 <= self.size <= MAX_VEHICLES, f"{at}.size", f"must be in 1..{MAX_VEHICLES}")
+        _require(self.count * self.size <= MAX_VEHICLES, f"{at}.count",
+                 f"{self.count} platoons of {self.size} make more than {MAX_VEHICLES} vehicles")
+        _require(self.gap_m >= 0 and self.spacing_m >= 0, f"{at}.gap_m", "gaps must not be negative")
+        _require(self.first_leader_m >= 0, f"{at}.first_leader_m", "must not be negative")
+
+    def documents(self, world: "WorldConfig") -> tuple[list[dict], list[dict]]:
+        """The ([[vehicles]], [[platoons]]) tables of the fleet on the world's built highway."""
+        slots = world.lanes_per_direction * (2 if world.two_way else 1)
+        length = self.size * world.vehicle_length_m + (self.size - 1) * self.gap_m  # one platoon, end to end
+        per_slot = -(-self.count // slots)
+        first = self.first_leader_m or per_slot * (length + self.spacing_m) - self.spacing_m
+        vehicles, platoons = [], []
+        for p in range(self.count):
+            slot, row = p % slots, p // slots
+            ids = list(range(p * self.size + 1, (p + 1) * self.size + 1))
+            vehicles += [{"id": i} for i in ids]
+            platoons.append({"vehicles": ids, "gaps_m": [self.gap_m] * (self.size - 1), "speed_mps": self.speed_mps,
+                             "lane": slot // 2 if world.two_way else slot,
+                             "direction": "backward" if world.two_way and slot % 2 else "forward",
+                             "leader_start_m": first - row * (length + self.spacing_m),
+                             "leader_profile": self.leader_profile, "profile_table": self.profile_table})
+        return vehicles, platoons
+
+
+@dataclass(frozen=True)
 class ControlConfig:
     """The simple gap-keeping controller of `controller = "gap_keeping"` vehicles (node/control.py)."""
 
@@ -291,11 +335,15 @@ class AppSection:
 
     mode: str = "none"  # none, predictive, baseline
     leader: int = -1  # -1: the first vehicle of the first platoon
+    platoons: str = "first"  # first: the platoon `leader` leads; all: every [[platoons]] entry runs it
     baseline_interval_ms: int = 10
     control_every_ms: int = 10  # the leader's CACC period (paper: 10 ms)
 
     def _validate(self, at: str) -> None:
         _require(self.mode in ("none", "predictive", "baseline"), f"{at}.mode", "must be 'none', 'predictive' or 'baseline'")
+        _require(self.platoons in ("first", "all"), f"{at}.platoons", "must be 'first' or 'all'")
+        _require(self.platoons == "first" or self.leader == -1, f"{at}.leader",
+                 "with platoons = 'all' every platoon's first vehicle leads it: leave leader unset")
         _require(1 <= self.baseline_interval_ms <= 1000, f"{at}.baseline_interval_ms", "must be in 1..1000")
         _require(1 <= self.control_every_ms <= 1000, f"{at}.control_every_ms", "must be in 1..1000")
 
@@ -352,6 +400,7 @@ class Scenario:
     predictive: PredictiveConfig = field(default_factory=PredictiveConfig)
     mac: MacConfig = field(default_factory=MacConfig)
     highway: HighwayConfig = field(default_factory=HighwayConfig)
+    fleet: FleetConfig = field(default_factory=FleetConfig)
 
     def _validate(self, at: str) -> None:
         _require(bool(_NAME.fullmatch(self.name)) and len(self.name) <= MAX_NAME_CHARS, "name",
@@ -392,12 +441,14 @@ class Scenario:
                          "SUMO drives a route file's vehicle: it takes no commands")
         if self.app.mode != "none":
             _require(world.kind == "sumo", "app.mode", "the platoon application needs world.kind = 'sumo'")
-            platoon = self.app_platoon()
-            _require(platoon is not None, "app.leader", f"vehicle {self.app.leader} leads no platoon")
-            _require(self.platoons[[p.vehicles for p in self.platoons].index(platoon)].leader_profile != "commanded",
-                     "app.leader", "the leader drives its platoon's leader_profile, not 'commanded'")
+            platoons = self.app_platoons()
+            _require(bool(platoons), "app.leader", f"vehicle {self.app.leader} leads no platoon")
+            for platoon in platoons:
+                _require(self.platoons[[p.vehicles for p in self.platoons].index(platoon)].leader_profile != "commanded",
+                         "app.leader", f"leader {platoon[0]} drives its platoon's leader_profile, not 'commanded'")
+            in_app = {v for platoon in platoons for v in platoon}
             for i, v in enumerate(self.vehicles):
-                _require(v.id not in platoon or v.controller == "none", f"vehicles[{i}].controller",
+                _require(v.id not in in_app or v.controller == "none", f"vehicles[{i}].controller",
                          "a platoon vehicle of the application takes the leader's commands: must be 'none'")
         if world.kind == "sumo":
             for i, p in enumerate(self.platoons):
@@ -478,10 +529,13 @@ class Scenario:
                 at = f"vehicles[{i}].traffic" if v.traffic is not None else "traffic"
                 raise ScenarioError(f"{at}.mcs: {error}") from None
 
-    def app_platoon(self) -> tuple[int, ...] | None:
-        """The application's platoon (leader first), or None if its leader leads none."""
+    def app_platoons(self) -> tuple[tuple[int, ...], ...]:
+        """The platoons (leader first) that run the application: every one (app.platoons = "all"), or
+        the one app.leader leads (default the first); () if that leader leads none."""
+        if self.app.platoons == "all":
+            return tuple(p.vehicles for p in self.platoons)
         leader = self.app.leader if self.app.leader >= 0 else (self.platoons[0].vehicles[0] if self.platoons else -1)
-        return next((p.vehicles for p in self.platoons if p.vehicles[0] == leader), None)
+        return tuple(p.vehicles for p in self.platoons if p.vehicles[0] == leader)[:1]
 
     @property
     def wrap_x_m(self) -> float:
@@ -600,8 +654,9 @@ class Scenario:
         )
 
     def _app_config(self, vehicle: VehicleConfig):
-        platoon = self.app_platoon() if self.app.mode != "none" else None
-        if platoon is None or vehicle.id not in platoon:
+        platoons = self.app_platoons() if self.app.mode != "none" else ()
+        platoon = next((p for p in platoons if vehicle.id in p), None)
+        if platoon is None:
             return None
         from node.app import AppConfig
         from node.control import Cacc
@@ -762,6 +817,14 @@ def load(source: str | Path | dict, overrides: list[str] = ()) -> Scenario:
                     world[name] = str(path.parent / world[name])
     for text in overrides:
         _set_path(document, *parse_override(text))
+    fleet = document.get("fleet")
+    if isinstance(fleet, dict) and fleet.get("count", 0):
+        _require("vehicles" not in document and "platoons" not in document, "fleet",
+                 "a [fleet] places its vehicles and platoons itself: no [[vehicles]] or [[platoons]] beside it")
+        world = document.get("world")
+        vehicles, platoons = _build(FleetConfig, fleet, "fleet").documents(
+            _build(WorldConfig, world if isinstance(world, dict) else {}, "world"))
+        document = {**document, "vehicles": vehicles, "platoons": platoons}
     highway = document.get("highway")
     if isinstance(highway, dict) and highway.get("density_veh_per_km", 0):
         _require("vehicles" not in document, "vehicles", "a [highway] with a density places the vehicles itself")

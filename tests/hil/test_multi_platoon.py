@@ -1,0 +1,74 @@
+"""Several platoons running the application at once (issue 12): the [fleet] generator on the built
+two-way highway, app.platoons = "all", per-platoon and overall status metrics, at the system level over
+real SUMO."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from hil.scenario import ScenarioError, load
+from hil.system import run_system
+
+SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+
+
+def fleet(count=3, size=3, **more):
+    return {"run": {"duration_ms": 2500, "seed": 2}, "radio": {"phy": "abstract"}, "world": {"kind": "sumo"},
+            "fleet": {"count": count, "size": size, "leader_profile": "hil3_pulse", **more.pop("fleet", {})},
+            "control": {"desired_gap_m": 5.0}, "app": {"mode": "predictive", "platoons": "all"},
+            "predictive": {"t_model_ms": 100, "threshold": 0.15}, "mac": {"t2": 20}, **more}
+
+
+def test_the_fleet_fills_the_slots_of_the_two_way_highway():
+    s = load(fleet(count=6, size=8, fleet={"gap_m": 5.0, "spacing_m": 50.0}))
+    assert [v.id for v in s.vehicles] == list(range(1, 49))
+    slots = [(p.direction, p.lane) for p in s.platoons]
+    assert slots[:4] == [("forward", 0), ("backward", 0), ("forward", 1), ("backward", 1)] and slots[4] == slots[0]
+    # Two rows in each of the first two slots: the second platoon 8 x 5 m + 7 x 5 m + 50 m behind the first.
+    assert s.platoons[0].leader_start_m - s.platoons[4].leader_start_m == pytest.approx(125.0)
+    assert s.platoons[4].leader_start_m - 75.0 == pytest.approx(0.0)  # the last one starts at the road's start
+    assert s.app_platoons() == tuple(p.vehicles for p in s.platoons)
+    assert s.node_config(13).app.leader == 9 and s.node_config(13).app.platoon == tuple(range(9, 17))
+
+
+@pytest.mark.parametrize("change, key", [
+    ({"vehicles": [{"id": 1}]}, "fleet"),
+    ({"fleet": {"count": 200, "size": 8}}, "fleet.count"),
+    ({"app": {"mode": "predictive", "platoons": "all", "leader": 4}}, "app.leader"),
+    ({"app": {"mode": "predictive", "platoons": "some"}}, "app.platoons"),
+])
+def test_bad_fleet_or_app_settings_name_the_key(change, key):
+    document = fleet()
+    document.update({k: {**document.get(k, {}), **v} if isinstance(v, dict) else v for k, v in change.items()})
+    with pytest.raises(ScenarioError, match=key.replace(".", r"\.")):
+        load(document)
+
+
+def test_every_platoon_runs_its_own_leader_and_followers(tmp_path):
+    outcome = run_system(load(fleet()), tmp_path)
+    assert outcome.exit_code == 0
+    status = json.loads((tmp_path / "metrics.json").read_text())["status"]
+    assert set(status["platoons"]) == {"1", "4", "7"}
+    assert [status["platoons"][leader]["followers"] for leader in ("1", "4", "7")] == [[2, 3], [5, 6], [8, 9]]
+    assert sorted(map(int, status["followers"])) == [2, 3, 5, 6, 8, 9]
+    for leader, platoon in status["platoons"].items():
+        summary = json.loads((tmp_path / f"app-{leader}.json").read_text())
+        assert summary["leader"] and set(summary["destination"]) and sum(summary["destination"].values()) > 0
+        for follower in platoon["followers"]:
+            app = json.loads((tmp_path / f"app-{follower}.json").read_text())
+            # Commanded by its own leader (another platoon's ACCEL frames are for other followers).
+            assert app["first_command_ms"] is not None and app["rejected"]["accel_not_from_leader"] == 0
+    shortfalls = [p["max_gap_shortfall_m"] for p in status["platoons"].values()]
+    assert status["overall"]["max_gap_shortfall_m"] == max(shortfalls)
+    assert status["leader"] == 1 and (tmp_path / "status.png").exists()
+
+
+def test_the_papers_multi_platoon_scenario_loads_with_its_stated_settings():
+    s = load(SCENARIOS / "multi_platoon.toml", ["fleet.count=8"])
+    assert len(s.vehicles) == 64 and len(s.app_platoons()) == 8
+    assert {p.leader_profile for p in s.platoons} == {"paper_highway"}
+    assert s.world.length_m == 1500 and s.world.lanes_per_direction == 2 and s.world.accel_limits_mps2 == (-2.94, 4.0)
+    assert s.predictive.t_model_ms == s.predictive.t_correction_ms == 500 and s.app.control_every_ms == 10
+    assert s.mac.rri_ms == 10 and s.mac.allow_nonstandard_rri and not s.mac.sensing and s.radio.phy == "abstract"
