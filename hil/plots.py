@@ -131,6 +131,9 @@ def plot_cdfs(histograms: dict, cbr, path: Path, title: str) -> Path:
     return path
 
 
+MAX_LEGEND_ENTRIES = 10
+
+
 def plot_trajectory(trajectory_csv: Path, path: Path, title: str) -> Path | None:
     """Speed and gap to the vehicle in front against time, one line per vehicle, from the bridge's
     trajectory.csv (None if it holds no rows)."""
@@ -154,8 +157,9 @@ def plot_trajectory(trajectory_csv: Path, path: Path, title: str) -> Path | None
     gap_ax.set_xlabel("time (s)")
     for ax in (speed_ax, gap_ax):
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
-    speed_ax.set_title(title)
+        if len(series) <= MAX_LEGEND_ENTRIES and ax.lines:  # many platoons: the lines alone
+            ax.legend(fontsize=8)
+    speed_ax.set_title(title if len(series) <= MAX_LEGEND_ENTRIES else f"{title}: {len(series)} vehicles")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
