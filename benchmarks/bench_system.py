@@ -1,7 +1,8 @@
 """The system level's speed (issue 11): scenarios/highway_density.toml (2 km TR 36.885 freeway, 190 B
 at 10 Hz, sensing-based SPS) at several densities, one core.
 
-Per size: the subframe loop alone (SystemLevel.run in this process: real-time factor, µs per subframe,
+Per size: the subframe loop alone (SystemLevel.run in this process, the fastest of --repeats runs and
+the slowest beside it: real-time factor, µs per subframe,
 µs per decoded reception, i.e. per transmission x receiver in range) and the whole `hil run` command
 (a child process: wall time with start-up, SUMO-free, metrics and plots; its peak RSS). Baseline in
 the same process: the smallest size with batched=False (every vehicle through its stack every ms, as
@@ -59,18 +60,22 @@ def main() -> None:
     parser.add_argument("--densities", default="25,100,300", help="vehicles/km, comma-separated")
     parser.add_argument("--duration-ms", type=int, default=2000)
     parser.add_argument("--no-command", action="store_true", help="skip the whole-command runs")
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="loop runs per size; the fastest is reported, with the slowest (a shared VM varies)")
     args = parser.parse_args()
     densities = [float(d) for d in args.densities.split(",")]
-    base = loop(densities[0], args.duration_ms, batched=False)
+    base = min((loop(densities[0], args.duration_ms, batched=False) for _ in range(args.repeats)),
+               key=lambda r: r["rtf"])
     print(f"baseline, batched=False, {base['vehicles']} vehicles: RTF {base['rtf']:.3f}, "
           f"{base['us_per_reception']:.2f} us per reception")
-    print(f"{'veh/km':>7} {'vehicles':>8} {'loop RTF':>9} {'us/subframe':>12} {'receptions/s':>13} "
+    print(f"{'veh/km':>7} {'vehicles':>8} {'loop RTF':>9} {'(slowest)':>9} {'us/subframe':>12} {'receptions/s':>13} "
           f"{'us/reception':>13} {'x baseline':>10} {'command RTF':>12} {'peak RSS MB':>12}")
     for density in densities:
-        r = loop(density, args.duration_ms)
+        runs = sorted((loop(density, args.duration_ms) for _ in range(args.repeats)), key=lambda r: r["rtf"])
+        r = runs[0]
         c = {} if args.no_command else command(density, args.duration_ms)
         speedup = base["us_per_reception"] / r["us_per_reception"]
-        print(f"{density:7g} {r['vehicles']:8d} {r['rtf']:9.3f} {r['us_per_subframe']:12.0f} "
+        print(f"{density:7g} {r['vehicles']:8d} {r['rtf']:9.3f} {runs[-1]['rtf']:9.3f} {r['us_per_subframe']:12.0f} "
               f"{r['receptions'] / (args.duration_ms * 1e-3):13.0f} {r['us_per_reception']:13.2f} {speedup:10.1f} "
               f"{c.get('command_rtf', float('nan')):12.3f} {c.get('peak_rss_mb', float('nan')):12.0f}", flush=True)
 

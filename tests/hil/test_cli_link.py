@@ -58,7 +58,12 @@ def test_ctrl_c_keeps_finished_points_and_leaves_no_workers(tmp_path):
     while time.monotonic() < deadline and (not csv_path.exists() or len(csv_path.read_text().splitlines()) < 2):
         time.sleep(0.2)
     os.killpg(proc.pid, signal.SIGINT)  # what the terminal does on Ctrl-C: the whole process group
-    _, err = proc.communicate(timeout=60)
+    try:
+        _, err = proc.communicate(timeout=60)
+    finally:  # a run that does not stop must not outlive the test
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
     assert proc.returncode == 130, err
     assert "interrupted" in err
     rows = list(csv.DictReader(csv_path.open()))
