@@ -383,6 +383,14 @@ class SpsMac:
             self.buffers.transmitted(self.index, k)
         return out
 
+    def only_waits(self, d: int) -> bool:
+        """Whether a packet arriving in subframe d (no call of grant before it) would only wait for the
+        configured grant's next reserved subframe: grant(d, size) would set it pending and do nothing
+        else (no selection, no one-shot, no transmission in d), so a caller may hand it over late, in
+        that reserved subframe, before that subframe's own call (node.stack.VehicleStack.wakeup)."""
+        return (self._one_shot is None and self._pending is None and self._next is not None
+                and d < self._next <= d + self.config.t2)
+
     def next_event(self, k: int) -> int | None:
         """The first subframe >= k at which `grant` acts without a new packet (a reserved subframe, a
         one-shot's); None: none. grant(k', None) for any k' before it changes nothing that a later call

@@ -49,6 +49,7 @@ class VehicleStack:
         self._shift_draws: list[int] = []  # drawn CYCLIC_SHIFT_BLOCK at a time: one draw per packet costs more
         self.app = self.mac = self.outbox = None
         self._waiting: Packet | None = None  # a generator packet the MAC has not granted yet
+        self._called_from = 0  # the first subframe _scheduled_packet has not handled yet
         # On the road in subframes [on_road_from, off_road_from) (set_present): off it, the vehicle sends
         # nothing (its traffic is not generated), hears nothing and its MAC is not called.
         self.on_road_from, self.off_road_from = 0, NEVER
@@ -95,9 +96,11 @@ class VehicleStack:
         return self._shift_draws.pop()
 
     def wakeup(self, k: int) -> int | None:
-        """The first subframe >= k for which `next_transmission` can do anything (None: never): every
+        """The first subframe >= k for which `next_transmission` must be called (None: never): every
         one with an application (it steps each ms); else the traffic's next packet or the MAC's next
-        reserved or one-shot subframe. Skipping the calls in between changes nothing."""
+        reserved or one-shot subframe, whichever comes first, except that a packet which could only
+        wait for the next reserved subframe (SpsMac.only_waits) is taken in that subframe, its arrival
+        replayed first (_scheduled_packet). Skipping the calls in between changes nothing."""
         if not self.on_road_from <= k < self.off_road_from:
             return None  # off the road: set_present says when it enters
         if self.app is not None:
@@ -108,11 +111,23 @@ class VehicleStack:
         event = self.mac.next_event(k)
         if self._waiting is not None and event is None:
             return k  # a packet waits for a grant the MAC has not found yet: ask every subframe
+        if due is not None and event is not None and due < event and self._waiting is None and self.mac.only_waits(due):
+            return event
         return due if event is None else event if due is None else min(due, event)
 
     def _scheduled_packet(self, k: int):
         """(packet, grant) or (None, None): the generator's packet waits for the subframe and
-        subchannel the MAC grants (a newer packet replaces one still waiting, as in the MAC)."""
+        subchannel the MAC grants (a newer packet replaces one still waiting, as in the MAC). The
+        arrivals of the subframes skipped since the last call (wakeup let a caller skip them: they only
+        wait) are handed over first, in order, as those calls would have."""
+        d = self.traffic.next_due(max(self._called_from, self.on_road_from))
+        while d is not None and d < k:
+            late = self.traffic.due(d)
+            self._waiting = late
+            if self.mac.grant(d, len(late.payload)) is not None:
+                raise RuntimeError(f"vehicle {self.config.node_id}: a packet of subframe {d} skipped by wakeup was granted")
+            d = self.traffic.next_due(d + 1)
+        self._called_from = k + 1
         new = self.traffic.due(k)
         if new is not None:
             self._waiting = new
