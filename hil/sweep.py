@@ -130,8 +130,9 @@ def plan(scenario_path: Path, axes: list[Axis], seeds: int, sets: list[str], out
                 scenario = load(scenario_path, overrides)
             except ScenarioError as error:
                 raise SweepError(f"--grid {', '.join(grid_sets)}: {error}") from None
-            name = ",".join(f"{k}={_safe(_toml_value(v).strip(chr(34)))}" for k, v in values.items())
-            points.append(Point(values, seed, overrides, out / "runs" / f"{name},seed={seed}",
+            # No commas: SUMO reads a comma in a file name as a list separator.
+            name = "__".join(f"{k}={_safe(_toml_value(v).strip(chr(34)))}" for k, v in values.items())
+            points.append(Point(values, seed, overrides, out / "runs" / f"{name}__seed={seed}",
                                 json.loads(json.dumps(scenario.to_dict()))))
     if len({p.run_dir for p in points}) != len(points):
         raise SweepError("--grid: two points would share a run directory (values that differ only in "

@@ -116,6 +116,9 @@ class SumoWorld:
     def start(self) -> WorldState:
         """Load SUMO, insert the vehicles departing at 0 (SUMO's first step), hand them to the bridge."""
         spec = self.spec
+        for path in (self.work_dir.resolve(), spec.net_file, spec.route_file, spec.sumocfg_file):
+            if "," in str(path):  # SUMO splits its file options at commas
+                raise SumoError(f"SUMO cannot read a file whose path has a comma: {path} (rename the run directory)")
         self.work_dir.mkdir(parents=True, exist_ok=True)
         if (spec.net_file or spec.route_file or spec.sumocfg_file) and not spec.traci_host:
             self._preflight()

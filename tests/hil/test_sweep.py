@@ -100,12 +100,12 @@ def test_a_failing_point_is_reported_and_the_others_complete(tmp_path):
     grid = ["--grid", f"{DENSITY}=5,10", "--seeds", "1", "--workers", "2"]
     # The run of density 10 cannot write its occupancy log (a directory is in its place): that run
     # raises in its worker.
-    blocked = out / "runs" / f"{DENSITY}=10,seed=1" / "occupancy.csv"
+    blocked = out / "runs" / f"{DENSITY}=10__seed=1" / "occupancy.csv"
     blocked.mkdir(parents=True)
     result = _sweep(out, *grid)
     assert result.returncode == 1, result.stdout + result.stderr
     assert "1 ran, 1 failed" in result.stdout
-    assert re.search(rf"failed: runs/{re.escape(DENSITY)}=10,seed=1: IsADirectoryError: .*occupancy\.csv", result.stdout)
+    assert re.search(rf"failed: runs/{re.escape(DENSITY)}=10__seed=1: IsADirectoryError: .*occupancy\.csv", result.stdout)
     ok, failed = _rows(out)
     assert (ok[DENSITY], ok["status"], ok["error"]) == ("5", "ok", "")
     assert json.loads((out / ok["run_dir"] / "metrics.json").read_text())["complete"] is True

@@ -301,3 +301,12 @@ def test_emergency_braking_is_clipped_to_the_worlds_limit_and_said_so(world_of):
     assert speeds[4998] == pytest.approx(10.0)  # cruising until 5 s
     assert speeds[5999] == pytest.approx(10.0 - 2.94, abs=1e-6)  # 1 s at the clipped -2.94 m/s^2
     assert speeds[-1] == 0.0 and min(speeds) == 0.0  # stopped, never reversing
+
+
+def test_a_run_directory_with_a_comma_is_refused_with_its_reason(tmp_path):
+    # SUMO splits file options at commas: netconvert once failed on a sweep's "key=1,seed=1" directory
+    # with "Could not open nodes-file"; now the world says why before SUMO starts.
+    world = make_world(scenario().world_spec(), tmp_path / "a=1,seed=1" / "sumo")
+    with pytest.raises(SumoError, match="comma"):
+        world.start()
+    world.close()
