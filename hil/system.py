@@ -152,16 +152,14 @@ class SystemLevel:
         # takes its decoded blocks itself (VehicleStack.deliver_block).
         self.batch = np.array([i for i, s in enumerate(self.stacks) if batched and s.app is None], np.int64)
         self.single = [i for i, s in enumerate(self.stacks) if not (batched and s.app is None)]
-        self.hearing = np.arange(len(self.ids)) if batched else np.zeros(0, np.int64)
-        self.batch_mac = np.array([i for i in self.hearing if self.stacks[i].mac is not None], np.int64)
+        self.hear_together = batched
+        self.hearing_mac = np.array([i for i, s in enumerate(self.stacks) if batched and s.mac is not None], np.int64)
         self._in_batch = np.zeros(len(self.ids), bool)  # scheduled together
         self._in_batch[self.batch] = True
-        self._heard_together = np.zeros(len(self.ids), bool)
-        self._heard_together[self.hearing] = True
         self._has_mac = np.zeros(len(self.ids), bool)
-        self._has_mac[self.batch_mac] = True
-        self._all_batch_mac = self.batch_mac.size == len(self.ids)
-        self._cbr_threshold_mw = np.array([self.stacks[i].mac.cbr_threshold_mw for i in self.batch_mac])
+        self._has_mac[self.hearing_mac] = True
+        self._everyone_has_mac = self.hearing_mac.size == len(self.ids)
+        self._cbr_threshold_mw = np.array([self.stacks[i].mac.cbr_threshold_mw for i in self.hearing_mac])
         self._velocities = np.array([v.velocity_mps for v in scenario.vehicles], float)
         self.completed = 0
         self.cost_s = 0.0
@@ -242,7 +240,7 @@ class SystemLevel:
                 deliver_k = k + 1 if k < last else k
                 for i in self.single:
                     stack = self.stacks[i]
-                    if self.hearing.size:  # heard with the others below; its frames now, as hear() would
+                    if self.hear_together:  # heard with the others below; its frames now, as hear() would
                         for block in outcome.delivered(i):
                             stack.deliver_block(deliver_k, block)
                     else:
@@ -252,7 +250,7 @@ class SystemLevel:
                         status_files[i][1].writerows(stack.status_rows(k + 1))
                     if world is not None and k + 1 < last and (k + 1) % period == 0:
                         commands[self.ids[i]] = stack.command(following)
-                if self.hearing.size:
+                if self.hear_together:
                     self._hear_batch(k, outcome, sent)
                 if self.batch.size and world is not None and k + 1 < last and (k + 1) % period == 0:
                     commands.update({self.ids[i]: self.stacks[i].command(following) for i in self.batch})
@@ -340,26 +338,24 @@ class SystemLevel:
         self._present = present
 
     def _hear_batch(self, k: int, outcome, sent: dict) -> None:
-        """What VehicleStack.hear does, for all the batched vehicles of subframe k at once: the CBR row,
-        the MAC's sensing, a row per decoded SCI. sent: vehicle index -> its transmission's _SENT_FIELDS."""
+        """What VehicleStack.hear does, for every vehicle of subframe k at once: the CBR row, the MAC's
+        sensing, a row per decoded SCI (an application vehicle's frames are delivered by the loop).
+        sent: vehicle index -> its transmission's _SENT_FIELDS."""
         if k % CBR_EVERY_MS == 0 and k:  # over subframes k-100 .. k-1, before k's sensing
-            on_road = np.array([self.stacks[i].on_road(k) for i in self.batch_mac.tolist()], bool)
-            vehicles = self.batch_mac[on_road]
+            on_road = np.array([self.stacks[i].on_road(k) for i in self.hearing_mac.tolist()], bool)
+            vehicles = self.hearing_mac[on_road]
             ratios = channel_busy_ratios(self.buffers, vehicles, k, self._cbr_threshold_mw[on_road])
             for i, cbr in zip(vehicles.tolist(), ratios.tolist()):
                 self.logs.add(i, log_line(cbr_row(k, cbr)))
         receivers, rx, tx, ok, rsrp = outcome.receivers, outcome.rx, outcome.tx, outcome.crc_ok, outcome.rsrp_mw
-        if not self._all_batch_mac:  # the decoded SCIs of the batched receivers only
-            keep = self._heard_together[receivers][rx]
-            rx, tx, ok, rsrp = rx[keep], tx[keep], ok[keep], rsrp[keep]
         rsrp_dbm = rsrps_to_dbm(rsrp)
         # Per transmission on air (scenario order): sender id, seq, subchannel, created, L_subCH, reservation.
         fields = np.array([sent[i] for i, _, _ in outcome.on_air], np.int64).reshape(-1, len(_SENT_FIELDS))
         rx_nodes = receivers[rx]
-        if self.batch_mac.size:
+        if self.hearing_mac.size:
             # As sensing_report and SpsMac.observe_mw take it: S-RSSI in mW, SCIs by their first subchannel.
-            listening = slice(None) if self._all_batch_mac else self._heard_together[receivers] & self._has_mac[receivers]
-            mine = slice(None) if self._all_batch_mac else self._has_mac[rx_nodes]
+            listening = slice(None) if self._everyone_has_mac else self._has_mac[receivers]
+            mine = slice(None) if self._everyone_has_mac else self._has_mac[rx_nodes]
             t = tx[mine]
             record_sensing(self.buffers, receivers[listening], k, outcome.s_rssi_mw[listening],
                            (rx_nodes[mine], fields[t, 2], fields[t, 4], fields[t, 5], rsrp_dbm[mine]))
