@@ -402,6 +402,9 @@ def main(argv: list[str] | None = None) -> int:
     from hil.sweep import add_sweep_parser
 
     add_sweep_parser(sub)
+    from hil.plots_platoons import add_platoons_parser
+
+    add_platoons_parser(sub)
     _process_parser(sub)
     args = parser.parse_args(argv)
     return args.func(args)

@@ -275,4 +275,7 @@ def write_results(scenario: Scenario, run_dir: Path, code: int, completed: int, 
         plot_cdfs(analysis.histograms, analysis.cbr[:, 2], run_dir / "cdf.png", scenario.name)
     if (run_dir / "trajectory.csv").exists():
         plot_trajectory(run_dir / "trajectory.csv", run_dir / "trajectory.png", scenario.name)
+    from hil.plots_platoons import platoons_for_run
+
+    platoons_for_run(scenario, run_dir)  # the paper's Fig. "sumoRes", one column (app.platoons = "all")
     return metrics
