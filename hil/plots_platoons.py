@@ -53,6 +53,7 @@ class RunSettings:
     mode: str
     baseline_interval_ms: int
     corrections: bool
+    repair_lost_status: bool  # predictive.repair_lost_status: corrections that repair a lost status, even without corrections
     desired_gap_m: float
     app_platoons: tuple[tuple[int, ...], ...]  # leader first, as Scenario.app_platoons
     all_platoons: bool  # app.platoons = "all"
@@ -63,16 +64,21 @@ class RunSettings:
         if app["platoons"] != "all":  # Scenario.app_platoons: the one app.leader leads (default the first)
             leader = app["leader"] if app["leader"] >= 0 else (platoons[0][0] if platoons else -1)
             platoons = [p for p in platoons if p[0] == leader][:1]
-        return cls(app["mode"], int(app["baseline_interval_ms"]), bool(document["predictive"]["corrections"]),
+        predictive = document["predictive"]
+        return cls(app["mode"], int(app["baseline_interval_ms"]), bool(predictive["corrections"]),
+                   bool(predictive["repair_lost_status"]),
                    float(document["control"]["desired_gap_m"]), tuple(platoons), app["platoons"] == "all")
 
 
 def default_label(settings: RunSettings) -> str:
-    """The paper's column names, from the run's scenario."""
+    """The paper's column names, from the run's scenario. Without corrections (predictive.corrections =
+    false) a source still sends one to repair a status its leader's echo shows lost, unless
+    predictive.repair_lost_status = false too (the paper's middle column): the label says which."""
     if settings.mode == "baseline":
         return f"status-unaware, every {settings.baseline_interval_ms} ms"
     if not settings.corrections:
-        return "parallel communications, no corrections"
+        return ("parallel communications, no periodic corrections (lost-status repairs on)" if settings.repair_lost_status
+                else "parallel communications, no corrections")
     return "parallel communications"
 
 
@@ -164,7 +170,7 @@ def draw_column(axes, run: PlatoonsRun, first: bool) -> None:
         gap_ax.plot(t, d, lw=0.7, gid=f"gap-{f}")
     gap_ax.axhline(run.desired_gap_m, color="k", ls="--", lw=1.0, label=f"desired gap {run.desired_gap_m:g} m")
     gap_ax.set_title(f"{run.label}\n{ROW_TITLES[0]}: {len(run.gaps)} followers", fontsize=9)
-    gap_ax.legend(fontsize=7, loc="upper left")
+    gap_ax.legend(fontsize=7, loc="best")
     if run.leader_speed is not None:
         twin = gap_ax.twinx()
         twin.plot(*run.leader_speed, color="grey", lw=1.2, ls=":", gid="leader-speed")

@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 
 from hil.cli import main
-from hil.plots_platoons import PlatoonsFigureError, load_run, platoons_figure
+from hil.plots_platoons import PlatoonsFigureError, RunSettings, default_label, load_run, platoons_figure
 from hil.scenario import load
 from hil.system import run_system
 
 SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "multi_platoon.toml"
 SMALL = ["fleet.count=2", "fleet.size=3", "run.duration_ms=2000"]
-SCHEMES = {"baseline": ["app.mode=baseline"], "no_corrections": ["predictive.corrections=false"], "predictive": []}
+SCHEMES = {"baseline": ["app.mode=baseline"], "no_corrections": ["predictive.corrections=false", "predictive.repair_lost_status=false"], "predictive": []}
 
 
 @pytest.fixture(scope="module")
@@ -74,6 +74,8 @@ def test_each_multi_platoon_run_writes_its_own_column(runs, scheme):
         assert run.produced["calibration"].size >= 2  # every T_model = 500 ms
     if scheme == "predictive":
         assert run.produced["correction"].size >= 4  # every T_correction = 500 ms, and at the start
+    if scheme == "no_corrections":
+        assert run.produced["correction"].size == 0
     timing = sorted((line for line in timing_ax.lines if (line.get_gid() or "").startswith("timing-")),
                     key=lambda line: line.get_gid())
     assert [line.get_xdata().size for line in timing] == [run.produced["status"].size, run.produced["correction"].size,
@@ -104,6 +106,17 @@ def test_hil_platoons_draws_the_three_columns_in_the_order_given(runs, tmp_path,
     assert len({ax.get_ylim() for ax in gap_axes}) == 1  # the columns share the gap scale
     assert main(["platoons", *map(str, order), "--out", str(out), "--labels", "a", "b", "c"]) == 0
     assert [load_run(r, None, label).label for r, label in zip(order, "abc")] == ["a", "b", "c"]
+
+
+def test_the_default_labels_say_whether_lost_statuses_are_still_repaired():
+    base = dict(mode="predictive", baseline_interval_ms=40, desired_gap_m=5.0, app_platoons=((1, 2),), all_platoons=True)
+    assert default_label(RunSettings(**base, corrections=True, repair_lost_status=True)) == "parallel communications"
+    assert default_label(RunSettings(**base, corrections=False, repair_lost_status=False)) == (
+        "parallel communications, no corrections")
+    assert default_label(RunSettings(**base, corrections=False, repair_lost_status=True)) == (
+        "parallel communications, no periodic corrections (lost-status repairs on)")
+    assert default_label(RunSettings(**{**base, "mode": "baseline", "baseline_interval_ms": 70}, corrections=True,
+                                     repair_lost_status=True)) == "status-unaware, every 70 ms"
 
 
 def test_bad_input_names_what_is_wrong(runs, tmp_path, capsys):
