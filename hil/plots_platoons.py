@@ -93,12 +93,27 @@ def run_settings(run_dir: Path) -> RunSettings:
         raise PlatoonsFigureError(f"{run_dir}: scenario.json lacks the application settings ({error!r})") from error
 
 
-def _rows(path: Path) -> list[dict]:
-    """A CSV log's rows; a last line cut off mid-write (a killed process) is dropped."""
+def _columns(path: Path, names: tuple[str, ...], floats: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """Copies of the columns `names` of a CSV log, by hil.results' compiled reader (a leader's status
+    log holds a row per follower per ms: csv.DictReader took seconds a run); PlatoonsFigureError
+    names a file it cannot read."""
+    from hil.results import _read_table
+
+    try:
+        table = _read_table(path, names, floats=floats)
+    except (OSError, ValueError) as error:
+        raise PlatoonsFigureError(str(error)) from error
+    return {name: table[name].copy() for name in names}  # the reader's arrays are reused by its next call
+
+
+def _sent_kinds(path: Path) -> dict[str, np.ndarray]:
+    """kind -> the ms (as s) a follower's status log says its source produced a message of that kind
+    (the `sent` column: the kinds, ';'-separated; text, so csv here: one follower's log)."""
     text = path.read_text()
-    if text and not text.endswith("\n"):
+    if text and not text.endswith("\n"):  # a last line cut off mid-write (a killed process)
         text = text[:text.rfind("\n") + 1]
-    return [r for r in csv.DictReader(text.splitlines()) if None not in r.values()]
+    rows = [(int(r["k"]), r["sent"].split(";")) for r in csv.DictReader(text.splitlines()) if r.get("sent")]
+    return {kind: np.array([k / 1000 for k, kinds in rows if kind in kinds], float) for kind, _, _ in PRODUCED_KINDS}
 
 
 def _tx_seconds(path: Path) -> np.ndarray:
@@ -128,8 +143,8 @@ def load_run(run_dir: Path, follower: int | None = None, label: str | None = Non
         for f in platoon[1:]:
             path = run_dir / f"status-{f}.csv"
             if path.exists():
-                rows = _rows(path)
-                gaps[f] = (np.array([int(r["k"]) for r in rows]) / 1000, np.array([float(r["d_m"]) for r in rows]))
+                table = _columns(path, ("k", "d_m"), floats=("d_m",))
+                gaps[f] = (table["k"] / 1000, table["d_m"])
                 leader_of[f] = platoon[0]
     if not gaps:
         raise PlatoonsFigureError(f"{run_dir}: no follower's status-<id>.csv")
@@ -141,14 +156,13 @@ def load_run(run_dir: Path, follower: int | None = None, label: str | None = Non
     leader = leader_of[follower]
     run = PlatoonsRun(run_dir, label or default_label(settings), settings.desired_gap_m, follower, leader,
                       gaps, _leader_speed(run_dir, platoons[0][0]))
-    mine = _rows(run_dir / f"status-{follower}.csv")
-    for kind, _, _ in PRODUCED_KINDS:
-        run.produced[kind] = np.array([int(r["k"]) / 1000 for r in mine if kind in r["sent"].split(";")], float)
+    run.produced = _sent_kinds(run_dir / f"status-{follower}.csv")
     run.follower_on_air = _tx_seconds(run_dir / f"vehicle-{follower}.csv")
     run.leader_on_air = _tx_seconds(run_dir / f"vehicle-{leader}.csv")
     run.truth = gaps[follower]
-    seen = [r for r in _rows(run_dir / f"status-{leader}.csv") if int(r["vehicle"]) == follower and r["d_hat_m"] != ""]
-    run.estimate = (np.array([int(r["k"]) for r in seen]) / 1000, np.array([float(r["d_hat_m"]) for r in seen]))
+    seen = _columns(run_dir / f"status-{leader}.csv", ("k", "vehicle", "d_hat_m"), floats=("d_hat_m",))
+    mine = (seen["vehicle"] == follower) & ~np.isnan(seen["d_hat_m"])  # empty before the leader heard it
+    run.estimate = (seen["k"][mine] / 1000, seen["d_hat_m"][mine])
     return run
 
 
@@ -157,10 +171,11 @@ def _leader_speed(run_dir: Path, leader: int):
     path = run_dir / "trajectory.csv"
     if not path.exists():
         return None
-    rows = [r for r in _rows(path) if int(r["vehicle"]) == leader]
-    if not rows:
+    table = _columns(path, ("k", "vehicle", "speed_mps"), floats=("speed_mps",))
+    mine = table["vehicle"] == leader
+    if not mine.any():
         return None
-    return np.array([int(r["k"]) for r in rows]) / 1000, np.array([float(r["speed_mps"]) for r in rows])
+    return table["k"][mine] / 1000, table["speed_mps"][mine]
 
 
 def draw_column(axes, run: PlatoonsRun, first: bool) -> None:
