@@ -58,7 +58,9 @@ def test_each_multi_platoon_run_writes_its_own_column(runs, scheme):
     gap_lines = {line.get_gid(): line for line in gap_ax.lines if (line.get_gid() or "").startswith("gap-")}
     assert sorted(gap_lines) == sorted(f"gap-{f}" for f in followers) and len(followers) == 4
     rows = _status(run_dir, followers[-1])
-    np.testing.assert_array_equal(gap_lines[f"gap-{followers[-1]}"].get_ydata(), [float(r["d_m"]) for r in rows])
+    # (The figure reads with hil.results' compiled parser: within an ulp of float().)
+    np.testing.assert_allclose(gap_lines[f"gap-{followers[-1]}"].get_ydata(), [float(r["d_m"]) for r in rows],
+                               rtol=1e-15)
     # The leader's speed follows the paper_highway profile: it enters at 10 m/s and accelerates.
     speed = next(line for ax in fig.axes for line in ax.lines if line.get_gid() == "leader-speed").get_ydata()
     assert speed[0] == pytest.approx(10.0, abs=0.05) and speed[-1] > speed[0] + 2
@@ -85,9 +87,9 @@ def test_each_multi_platoon_run_writes_its_own_column(runs, scheme):
     # Row 3: the follower's own d against what its leader logged of it.
     leader_rows = [r for r in _status(run_dir, 1) if r["vehicle"] == "2" and r["d_hat_m"] != ""]
     estimate = next(line for line in pred_ax.lines if line.get_gid() == "estimate")
-    np.testing.assert_array_equal(estimate.get_ydata(), [float(r["d_hat_m"]) for r in leader_rows])
+    np.testing.assert_allclose(estimate.get_ydata(), [float(r["d_hat_m"]) for r in leader_rows], rtol=1e-15)
     truth = next(line for line in pred_ax.lines if line.get_gid() == "truth")
-    np.testing.assert_array_equal(truth.get_ydata(), [float(r["d_m"]) for r in _status(run_dir, 2)])
+    np.testing.assert_allclose(truth.get_ydata(), [float(r["d_m"]) for r in _status(run_dir, 2)], rtol=1e-15)
 
 
 def test_hil_platoons_draws_the_three_columns_in_the_order_given(runs, tmp_path, capsys):
