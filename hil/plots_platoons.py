@@ -244,8 +244,11 @@ def platoons_for_run(scenario, run_dir: Path) -> Path | None:
         return None
     try:
         run = load_run(run_dir, settings=settings)
-    except PlatoonsFigureError:
-        return None  # nothing logged (the run did not get going): the other results still get written
+    except PlatoonsFigureError as error:  # e.g. nothing logged (the run did not get going)
+        import sys
+
+        print(f"platoons.png not written: {error}", file=sys.stderr)  # the other results still get written
+        return None
     return write_platoons_png([run], run_dir / "platoons.png")
 
 

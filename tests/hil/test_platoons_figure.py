@@ -139,3 +139,13 @@ def test_bad_input_names_what_is_wrong(runs, tmp_path, capsys):
     assert not (tmp_path / "x.png").exists()
     with pytest.raises(PlatoonsFigureError, match="not a run directory"):
         load_run(tmp_path / "missing")
+
+
+def test_a_run_that_logged_nothing_gets_its_other_results_and_says_why_there_is_no_figure(tmp_path, capsys):
+    from hil.plots_platoons import platoons_for_run
+
+    scenario = load(SCENARIO, SMALL)
+    assert platoons_for_run(scenario, tmp_path) is None and not (tmp_path / "platoons.png").exists()
+    assert f"platoons.png not written: {tmp_path}: no status-<leader>.csv" in capsys.readouterr().err
+    one_platoon = load(SCENARIO, SMALL + ['app.platoons="first"'])
+    assert platoons_for_run(one_platoon, tmp_path) is None and capsys.readouterr().err == ""
