@@ -231,8 +231,10 @@ def platoons_figure(runs: list[PlatoonsRun]):
 def write_platoons_png(runs: list[PlatoonsRun], path: Path) -> Path:
     """platoons.png of the runs (one column each, in the order given)."""
     fig = platoons_figure(runs)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    try:
+        fig.savefig(path, dpi=120)
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -278,5 +280,9 @@ def run_platoons(args) -> int:
     except PlatoonsFigureError as error:
         print(f"hil platoons: {error}", file=sys.stderr)
         return 2
-    print(write_platoons_png(runs, args.out))
+    try:
+        print(write_platoons_png(runs, args.out))
+    except OSError as error:
+        print(f"hil platoons: --out {args.out}: cannot write it ({error.strerror or error})", file=sys.stderr)
+        return 2
     return 0

@@ -137,6 +137,8 @@ def test_bad_input_names_what_is_wrong(runs, tmp_path, capsys):
     assert main(["platoons", str(runs["predictive"]), "--labels", "a", "b", "--out", str(tmp_path / "x.png")]) == 2
     assert "2 labels for 1 runs" in capsys.readouterr().err
     assert not (tmp_path / "x.png").exists()
+    assert main(["platoons", str(runs["predictive"]), "--out", str(tmp_path / "no" / "x.png")]) == 2
+    assert f"--out {tmp_path / 'no' / 'x.png'}: cannot write it" in capsys.readouterr().err
     with pytest.raises(PlatoonsFigureError, match="not a run directory"):
         load_run(tmp_path / "missing")
 
