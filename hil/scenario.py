@@ -819,18 +819,31 @@ def load(source: str | Path | dict, overrides: list[str] = ()) -> Scenario:
         _set_path(document, *parse_override(text))
     fleet = document.get("fleet")
     if isinstance(fleet, dict) and fleet.get("count", 0):
-        _require("vehicles" not in document and "platoons" not in document, "fleet",
-                 "a [fleet] places its vehicles and platoons itself: no [[vehicles]] or [[platoons]] beside it")
         world = document.get("world")
         vehicles, platoons = _build(FleetConfig, fleet, "fleet").documents(
             _build(WorldConfig, world if isinstance(world, dict) else {}, "world"))
-        document = {**document, "vehicles": vehicles, "platoons": platoons}
+        document = _generated(document, {"vehicles": vehicles, "platoons": platoons}, "fleet",
+                              "a [fleet] places its vehicles and platoons itself: no [[vehicles]] or [[platoons]] beside it")
     highway = document.get("highway")
     if isinstance(highway, dict) and highway.get("density_veh_per_km", 0):
-        _require("vehicles" not in document, "vehicles", "a [highway] with a density places the vehicles itself")
         road = _build(HighwayConfig, highway, "highway")
         run = document.get("run")
         seed = run.get("seed", RunConfig.seed) if isinstance(run, dict) else RunConfig.seed
         _require(isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0, "run.seed", "must be an integer >= 0")
-        document = {**document, "vehicles": road.vehicles(seed)}
+        document = _generated(document, {"vehicles": road.vehicles(seed)}, "vehicles",
+                              "a [highway] with a density places the vehicles itself")
     return _build(Scenario, document, "")
+
+
+def _generated(document: dict, made: dict, key: str, message: str) -> dict:
+    """The document with the tables a generator made ({"vehicles": [...], ...}). Tables already there
+    must be those very ones, as in a run's resolved scenario.json (which loads again); else the error."""
+    kinds = {"vehicles": VehicleConfig, "platoons": PlatoonConfig}
+    for name, tables in made.items():
+        if name in document:
+            given = document[name]
+            same = isinstance(given, list) and len(given) == len(tables) and all(
+                isinstance(a, dict) and _build(kinds[name], a, name) == _build(kinds[name], b, name)
+                for a, b in zip(given, tables))
+            _require(same, key, message)
+    return {**document, **made}

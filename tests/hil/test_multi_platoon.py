@@ -72,3 +72,15 @@ def test_the_papers_multi_platoon_scenario_loads_with_its_stated_settings():
     assert s.world.length_m == 1500 and s.world.lanes_per_direction == 2 and s.world.accel_limits_mps2 == (-2.94, 4.0)
     assert s.predictive.t_model_ms == s.predictive.t_correction_ms == 500 and s.app.control_every_ms == 10
     assert s.mac.rri_ms == 10 and s.mac.allow_nonstandard_rri and not s.mac.sensing and s.radio.phy == "abstract"
+
+
+def test_a_runs_resolved_scenario_loads_again(tmp_path):
+    # scenario.json holds the [fleet] (or [highway]) and the tables it made: it loads back to the same
+    # scenario; tables that differ from the generator's are still refused.
+    for scenario in (load(fleet()), load(SCENARIOS / "highway_density.toml", ["highway.density_veh_per_km=20"])):
+        resolved = json.loads(json.dumps(scenario.to_dict()))
+        assert load(resolved) == scenario
+    resolved = json.loads(json.dumps(load(fleet()).to_dict()))
+    resolved["vehicles"][0]["id"] = 99
+    with pytest.raises(ScenarioError, match="fleet"):
+        load(resolved)
