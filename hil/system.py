@@ -317,8 +317,7 @@ class SystemLevel:
             if packet is not None:
                 self.built[i] = (tx, (self.ids[i], packet.seq, packet.subchannel, packet.created_subframe,
                                       packet.n_subchannels, tx.sci.reservation_ms))
-            wake = stack.wakeup(k + 1)
-            self.wake[i] = _NEVER if wake is None else wake
+            self._schedule(i, k + 1)
         if self.built:  # their tx rows (node.eventlog.tx_row), formatted together
             fields = np.array([f for _, f in self.built.values()], np.int64)
             self.logs.add_rows(np.array(list(self.built), np.int64), *tx_rows(k, *fields[:, 1:5].T))
@@ -333,9 +332,13 @@ class SystemLevel:
             if row is not None:
                 self.logs.add(i, log_line(row))
             if self._in_batch[i]:
-                wake = stack.wakeup(k)
-                self.wake[i] = _NEVER if wake is None else wake
+                self._schedule(i, k)
         self._present = present
+
+    def _schedule(self, i: int, k: int) -> None:
+        """Vehicle i next needs building at its stack's wakeup from subframe k on (never: _NEVER)."""
+        wake = self.stacks[i].wakeup(k)
+        self.wake[i] = _NEVER if wake is None else wake
 
     def _hear_batch(self, k: int, outcome, sent: dict) -> None:
         """What VehicleStack.hear does, for every vehicle of subframe k at once: the CBR row, the MAC's

@@ -599,14 +599,24 @@ class SubframeOutcome:
         self._noise_floor = abstraction._noise_floor
         self._blocks: dict[int, bytes] = {}  # delivered()'s packed transport blocks, by transmission
 
+    def _column(self, node_index: int) -> int | None:
+        """The receiver column of a node, None if it is not a receiver (it transmitted, or is off the road)."""
+        c = int(np.searchsorted(self.receivers, node_index))
+        return c if c < self.receivers.size and self.receivers[c] == node_index else None
+
+    def _decoded_range(self, c: int) -> tuple[int, int]:
+        """The entries of rx, tx, crc_ok, rsrp_mw that receiver column c decoded (grouped by receiver)."""
+        lo, hi = np.searchsorted(self.rx, [c, c + 1])
+        return int(lo), int(hi)
+
     def delivered(self, node_index: int) -> list[bytes]:
         """The transport blocks one node decoded with their CRC passed, as bytes (np.packbits of each, as
         a vehicle stack delivers a SubframeReception's), in reception order; each packed once per
         subframe however many decode it."""
-        c = int(np.searchsorted(self.receivers, node_index))
-        if c == self.receivers.size or self.receivers[c] != node_index or self.idle[c]:
+        c = self._column(node_index)
+        if c is None or self.idle[c]:
             return []
-        lo, hi = np.searchsorted(self.rx, [c, c + 1])
+        lo, hi = self._decoded_range(c)
         out = []
         for t, ok in zip(self.tx[lo:hi].tolist(), self.crc_ok[lo:hi].tolist()):
             if ok:
@@ -618,12 +628,12 @@ class SubframeOutcome:
 
     def reception(self, node_index: int) -> SubframeReception | None:
         """What one node received (None: it transmitted, half duplex), as the IQ receiver reports it."""
-        c = int(np.searchsorted(self.receivers, node_index))
-        if c == self.receivers.size or self.receivers[c] != node_index:
+        c = self._column(node_index)
+        if c is None:
             return None
         if self.idle[c]:
             return self._noise_floor
-        lo, hi = np.searchsorted(self.rx, [c, c + 1])
+        lo, hi = self._decoded_range(c)
         decoded = []
         for t, ok, rsrp in zip(self.tx[lo:hi].tolist(), self.crc_ok[lo:hi].tolist(), self.rsrp_mw[lo:hi].tolist()):
             tx = self.on_air[t][1]
