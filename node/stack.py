@@ -68,7 +68,7 @@ class VehicleStack:
     def next_transmission(self, subframe: int, state: WorldState | None = None
                           ) -> tuple[SidelinkTransmission | None, Packet | None]:
         """(what goes on air, the packet it carries), or (None, None), for this subframe."""
-        if not self.on_road_from <= subframe < self.off_road_from:
+        if not self.on_road(subframe):
             return None, None
         grant = None
         if self.app is not None:
@@ -101,7 +101,7 @@ class VehicleStack:
         reserved or one-shot subframe, whichever comes first, except that a packet which could only
         wait for the next reserved subframe (SpsMac.only_waits) is taken in that subframe, its arrival
         replayed first (_scheduled_packet). Skipping the calls in between changes nothing."""
-        if not self.on_road_from <= k < self.off_road_from:
+        if not self.on_road(k):
             return None  # off the road: set_present says when it enters
         if self.app is not None:
             return k
@@ -196,7 +196,7 @@ class VehicleStack:
         receiver or the abstraction; None when the vehicle transmitted: half duplex, nothing sensed).
         The MAC senses it (an idle subframe too, at its noise floor, so 36.213 §14.1.1.6 step 8 averages
         S-RSSI over every sensed subframe) and, with an application, its frames reach it in ms deliver_k."""
-        if not self.on_road_from <= subframe < self.off_road_from:
+        if not self.on_road(subframe):
             return []
         rows = []
         if self.mac is not None and subframe % CBR_EVERY_MS == 0 and subframe:
@@ -227,7 +227,7 @@ class VehicleStack:
         At k = 0 a vehicle off the road logs `leave`. One stay on the road per run: a vehicle enters
         once (with an empty sensing window: the MAC heard nothing while it was away) and leaves once
         (its reservations simply stop being used); entering again is an error."""
-        if present == (self.on_road_from <= k < self.off_road_from):
+        if present == self.on_road(k):
             return None
         if present:
             if self.off_road_from < k:
@@ -246,7 +246,7 @@ class VehicleStack:
 
     def status_rows(self, k: int) -> list[tuple]:
         """status-<id>.csv's rows of ms k (with an application): none while off the road."""
-        return self.app.log_rows(k) if self.on_road_from <= k < self.off_road_from else []
+        return self.app.log_rows(k) if self.on_road(k) else []
 
     def deliver(self, k: int, reception) -> None:
         """The application frames of one received subframe, delivered in ms k."""
