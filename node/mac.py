@@ -65,6 +65,7 @@ from typing import Iterable
 import numpy as np
 from numba import njit
 
+from radio.channel.link import dbm_to_mw
 from radio.sidelink.sci import NONSTANDARD_RESERVATION_CODE_TO_MS, STANDARD_RESERVATION_CODE_TO_MS
 
 P_STEP = 100  # Table 14.1.1-1, FDD
@@ -106,13 +107,12 @@ class MacConfig:
         valid_rri = self.rri_ms in periods
         short = valid_rri and self.rri_ms < min(RESERVATIONS_MS)  # the non-standard 10 ms
         t2_min, t2_max = (self.t1, self.rri_ms) if short else (20, min(100, self.rri_ms) if valid_rri else 100)
-        rri_rule = (f"must be one of {RESERVATIONS_MS} (36.213 Table 14.2.1-2)"
-                    + ("" if self.allow_nonstandard_rri is True else
-                       f", or {NONSTANDARD_RESERVATIONS_MS} with allow_nonstandard_rri = true (not 3GPP)"))
+        rri_rule = (f"must be one of {periods} (36.213 Table 14.2.1-2, and the non-standard {NONSTANDARD_RESERVATIONS_MS})"
+                    if self.allow_nonstandard_rri is True else f"must be one of {RESERVATIONS_MS} (36.213 Table "
+                    f"14.2.1-2), or {NONSTANDARD_RESERVATIONS_MS} with allow_nonstandard_rri = true (not 3GPP)")
         checks = (
             ("allow_nonstandard_rri", isinstance(self.allow_nonstandard_rri, bool), "must be a bool"),
-            ("rri_ms", valid_rri, rri_rule if self.allow_nonstandard_rri is not True else
-             f"must be one of {periods} (36.213 Table 14.2.1-2, and the non-standard {NONSTANDARD_RESERVATIONS_MS})"),
+            ("rri_ms", valid_rri, rri_rule),
             ("priority", 0 <= self.priority <= 7, "must be in 0..7"),
             ("t1", 1 <= self.t1 <= 4, "must be in 1..4"),
             ("t2", t2_min <= self.t2 <= t2_max,
@@ -262,17 +262,6 @@ def sensing_report(reception) -> tuple[np.ndarray, list[tuple[int, int, int, int
     return np.asarray(reception.s_rssi, dtype=np.float64).ravel(), scis
 
 
-_DB_PER_NEPER = 10.0 / math.log(10.0)  # 10^(x/10) = exp(x / (10 / ln 10)): ~3x cheaper than pow
-
-
-@njit(cache=True)
-def _to_mw(dbm):
-    out = np.empty(dbm.size)
-    for i in range(dbm.size):
-        out[i] = math.exp(dbm[i] / _DB_PER_NEPER)
-    return out
-
-
 class SpsMac:
     """Sensing-based SPS of one vehicle (36.213 §14.1.1.6, 36.321 §5.14.1.1); randomness from one seed."""
 
@@ -314,7 +303,7 @@ class SpsMac:
         s = np.asarray(s_rssi_dbm, dtype=float)
         if s.shape != (self.n_subchannels,):
             raise ValueError(f"s_rssi_dbm must have {self.n_subchannels} entries, got shape {s.shape}")
-        self.observe_mw(k, _to_mw(s), scis)
+        self.observe_mw(k, dbm_to_mw(s), scis)
 
     def observe_mw(self, k: int, s_rssi_mw, scis: Iterable[tuple[int, int, int, int, float]] = ()) -> None:
         """`observe` with the S-RSSI in mW, as a receiver measures it (sensing_report)."""
