@@ -117,19 +117,9 @@ def _update_links(pos, ii, jj, seed_key, state, by_link_distance, inv_dcorr, out
 
 
 @njit(cache=True)
-def _update_grid(pos, tx, rx, seed_key, state, by_link_distance, inv_dcorr, out):
-    # Every (tx[t], rx[r]) link, row-major, as _update_links of those pairs.
-    for t in range(tx.size):
-        for r in range(rx.size):
-            i, j = min(tx[t], rx[r]), max(tx[t], rx[r])
-            if i == j:
-                raise ValueError("a node has no link to itself: tx and rx must not share a node")
-            out[t, r] = _advance(pos, i, j, seed_key, state, by_link_distance, inv_dcorr)
-
-
-@njit(cache=True)
 def _add_grid(pos, tx, rx, seed_key, state, by_link_distance, inv_dcorr, std_db, loss_db):
-    # _update_grid, each link's shadowing in dB (std_db times its value) added to loss_db[t, r].
+    # Every (tx[t], rx[r]) link, row-major, as _update_links of those pairs, each link's shadowing in dB
+    # (std_db times its value) added to loss_db[t, r].
     for t in range(tx.size):
         for r in range(rx.size):
             i, j = min(tx[t], rx[r]), max(tx[t], rx[r])
@@ -260,12 +250,9 @@ class ShadowingField:
     def update_between(self, positions: np.ndarray, tx: np.ndarray, rx: np.ndarray) -> np.ndarray:
         """`update` of every link (tx[t], rx[r]), as a (T, R) array in dB: for a caller that has checked
         its positions ((N, 3) finite floats) and node indices (int64, distinct within each link)."""
-        if positions.shape[0] > self._cap:
-            self._alloc(positions.shape[0])
-        out = np.empty((tx.size, rx.size))
-        _update_grid(positions, tx, rx, self._seed_key, self._state, self.mode == "link_distance",
-                     1.0 / self.decorrelation_m, out)
-        return self.std_db * out
+        out = np.zeros((tx.size, rx.size))
+        self.add_between(positions, tx, rx, out)
+        return out
 
     def add_between(self, positions: np.ndarray, tx: np.ndarray, rx: np.ndarray, loss_db: np.ndarray) -> None:
         """`update_between`, its (T, R) shadowing added into loss_db (float64, C order) in place."""
