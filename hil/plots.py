@@ -5,6 +5,7 @@ import math
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -100,8 +101,6 @@ def plot_prr_by_distance(metrics: dict, path: Path, title: str, rows: list[dict]
 def plot_cdfs(histograms: dict, cbr, path: Path, title: str) -> Path:
     """Empirical CDFs of packet delay, update delay and data age (histograms: {name: counts per ms},
     hil.results TIMELINESS) and of the vehicles' CBR samples (a sequence of ratios)."""
-    import numpy as np
-
     fig, axes = plt.subplots(2, 2, figsize=(9, 6.5))
     panels = [("packet_delay", "packet delay (ms)"), ("update_delay", "update delay (ms)"),
               ("data_age", "data age (ms)")]
@@ -170,39 +169,37 @@ def plot_status(run_dir: Path, leader: int, followers, path: Path, title: str) -
     """Per follower, like the paper's Figs. "sdr" and "sumoRes": the leader's status recovery error
     |d_hat - d| + |v_hat - v| against time, with the ms at which the follower produced status and
     model calibration packets (they go on air when the MAC grants, within T2 = 20 ms), and its gap."""
-    import csv
+    from hil.results import read_columns, sent_kinds
 
-    def read(p: Path):
-        with p.open(newline="") as handle:
-            return list(csv.DictReader(handle))
-
-    leader_rows = read(run_dir / f"status-{leader}.csv")
-    positions: dict[int, dict[int, tuple[float, float]]] = {}
-    if (run_dir / "trajectory.csv").exists():
-        for r in read(run_dir / "trajectory.csv"):
-            positions.setdefault(int(r["vehicle"]), {})[int(r["k"])] = (float(r["x_m"]), float(r["y_m"]))
+    leader_rows = read_columns(run_dir / f"status-{leader}.csv", ("k", "vehicle", "d_hat_m", "v_hat_mps"),
+                               ("d_hat_m", "v_hat_mps"))
+    positions = (read_columns(run_dir / "trajectory.csv", ("k", "vehicle", "x_m", "y_m"), ("x_m", "y_m"))
+                 if (run_dir / "trajectory.csv").exists() else None)
     fig, axes = plt.subplots(len(followers), 1, figsize=(8, 3.2 * len(followers)), squeeze=False)
     for ax, follower in zip(axes[:, 0], followers):
-        seen = {int(r["k"]): r for r in leader_rows if int(r["vehicle"]) == follower and r["d_hat_m"] != ""}
-        mine = read(run_dir / f"status-{follower}.csv")
-        t, err = [], []
-        for r in mine:
-            s = seen.get(int(r["k"]))
-            if s is not None:
-                t.append(int(r["k"]) / 1000)
-                err.append(abs(float(s["d_hat_m"]) - float(r["d_m"])) + abs(float(s["v_hat_mps"]) - float(r["v_mps"])))
-        ax.plot(t, err, lw=0.8, label="status recovery error at the leader")
-        top = max(err) if err else 1.0
+        theirs = (leader_rows["vehicle"] == follower) & ~np.isnan(leader_rows["d_hat_m"])
+        status_path = run_dir / f"status-{follower}.csv"
+        mine = read_columns(status_path, ("k", "d_m", "v_mps"), ("d_m", "v_mps"))
+        matched = np.isin(mine["k"], leader_rows["k"][theirs])
+        at = np.searchsorted(leader_rows["k"][theirs], mine["k"][matched])
+        err = (np.abs(leader_rows["d_hat_m"][theirs][at] - mine["d_m"][matched])
+               + np.abs(leader_rows["v_hat_mps"][theirs][at] - mine["v_mps"][matched]))
+        ax.plot(mine["k"][matched] / 1000, err, lw=0.8, label="status recovery error at the leader")
+        top = float(err.max()) if err.size else 1.0
+        produced = sent_kinds(status_path)
         for kind, y, marker in (("status", 1.02, "|"), ("calibration", 1.08, "x"), ("correction", 1.14, "^")):
-            ks = [int(r["k"]) / 1000 for r in mine if kind in r.get("sent", "").split(";")]
+            ks = produced.get(kind, np.zeros(0)) / 1000
             ax.plot(ks, [top * y] * len(ks), marker, ls="none", ms=6, label=f"{kind} packet produced ({len(ks)})")
         ax.set_ylabel("|d err| + |v err|")
-        if follower in positions and leader in positions:
-            ks = sorted(set(positions[follower]) & set(positions[leader]))
-            dist = [math.dist(positions[follower][k], positions[leader][k]) for k in ks]
-            twin = ax.twinx()
-            twin.plot([k / 1000 for k in ks], dist, color="grey", lw=0.8, ls="--")
-            twin.set_ylabel("distance to the leader (m, dashed)")
+        if positions is not None:
+            xy = np.stack([positions["x_m"], positions["y_m"]], axis=1)
+            f_rows, l_rows = positions["vehicle"] == follower, positions["vehicle"] == leader
+            ks, at_f, at_l = np.intersect1d(positions["k"][f_rows], positions["k"][l_rows], return_indices=True)
+            if ks.size:
+                dist = np.linalg.norm(xy[f_rows][at_f] - xy[l_rows][at_l], axis=1)
+                twin = ax.twinx()
+                twin.plot(ks / 1000, dist, color="grey", lw=0.8, ls="--")
+                twin.set_ylabel("distance to the leader (m, dashed)")
         ax.set_title(f"{title}: follower {follower}")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7, loc="upper right")

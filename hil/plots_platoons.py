@@ -8,7 +8,6 @@ The paper's columns: status-unaware at its best interval, parallel communication
 with corrections (`hil platoons RUN_A RUN_B RUN_C`)."""
 from __future__ import annotations
 
-import csv
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -94,26 +93,22 @@ def run_settings(run_dir: Path) -> RunSettings:
 
 
 def _columns(path: Path, names: tuple[str, ...], floats: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
-    """Copies of the columns `names` of a CSV log, by hil.results' compiled reader (a leader's status
-    log holds a row per follower per ms: csv.DictReader took seconds a run); PlatoonsFigureError
-    names a file it cannot read."""
-    from hil.results import _read_table
+    """hil.results.read_columns (a leader's status log holds a row per follower per ms: csv.DictReader
+    took seconds a run); PlatoonsFigureError names a file it cannot read."""
+    from hil.results import read_columns
 
     try:
-        table = _read_table(path, names, floats=floats)
+        return read_columns(path, names, floats)
     except (OSError, ValueError) as error:
         raise PlatoonsFigureError(str(error)) from error
-    return {name: table[name].copy() for name in names}  # the reader's arrays are reused by its next call
 
 
 def _sent_kinds(path: Path) -> dict[str, np.ndarray]:
-    """kind -> the ms (as s) a follower's status log says its source produced a message of that kind
-    (the `sent` column: the kinds, ';'-separated; text, so csv here: one follower's log)."""
-    text = path.read_text()
-    if text and not text.endswith("\n"):  # a last line cut off mid-write (a killed process)
-        text = text[:text.rfind("\n") + 1]
-    rows = [(int(r["k"]), r["sent"].split(";")) for r in csv.DictReader(text.splitlines()) if r.get("sent")]
-    return {kind: np.array([k / 1000 for k, kinds in rows if kind in kinds], float) for kind, _, _ in PRODUCED_KINDS}
+    """kind -> the ms (as s) a follower's status log says its source produced a message of that kind."""
+    from hil.results import sent_kinds
+
+    found = sent_kinds(path)
+    return {kind: found.get(kind, np.zeros(0, np.int64)) / 1000 for kind, _, _ in PRODUCED_KINDS}
 
 
 def _tx_seconds(path: Path) -> np.ndarray:

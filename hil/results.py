@@ -921,8 +921,33 @@ def write_tables(analysis: RunAnalysis, run_dir: Path) -> list[Path]:
 
 # ---- the platoon application --------------------------------------------------------------------
 
-def _column(rows: list[dict], name: str) -> np.ndarray:
-    return np.array([float(r[name]) if r[name] != "" else math.nan for r in rows])
+_STATUS_COLUMNS = ("k", "vehicle", "d_m", "v_mps", "d_hat_m", "v_hat_mps")
+
+
+def read_columns(path: Path, names: tuple[str, ...], floats: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """Copies of the columns `names` of a CSV log or status log (integers, but those in `floats`: NaN
+    where empty), by the compiled reader (_read_table: its errors name the file, line and column)."""
+    table = _read_table(path, names, floats=floats)
+    return {name: table[name].copy() for name in names}  # the reader's arrays are reused by its next call
+
+
+def _read_status(path: Path) -> dict:
+    """A status-<id>.csv's columns (node.stack.status_text): k and vehicle, the statuses (NaN where empty)."""
+    return read_columns(path, _STATUS_COLUMNS, floats=_STATUS_COLUMNS[2:])
+
+
+def sent_kinds(path: Path) -> dict[str, np.ndarray]:
+    """kind -> the ms a follower's status log says its source produced a message of that kind (the
+    last column, `sent`: the kinds, ';'-separated, empty in most rows). A cut-off last line is dropped."""
+    text = path.read_text()
+    if text and not text.endswith("\n"):  # a last line cut off mid-write (a killed process)
+        text = text[:text.rfind("\n") + 1]
+    found = defaultdict(list)
+    for line in text.splitlines()[1:]:
+        if not line.endswith(","):
+            for kind in line.rpartition(",")[2].split(";"):
+                found[kind].append(int(line.partition(",")[0]))
+    return {kind: np.array(ks, np.int64) for kind, ks in found.items()}
 
 
 def compute_status_metrics(scenario, run_dir: Path) -> dict | None:
@@ -978,34 +1003,35 @@ def _platoon_status(scenario, run_dir: Path, platoon) -> tuple[dict | None, np.n
     leader_path = run_dir / f"status-{leader}.csv"
     if not leader_path.exists():
         return None, np.zeros(0), {}
-    by_vehicle = defaultdict(list)
-    for row in _read_log(leader_path):
-        by_vehicle[int(row["vehicle"])].append(row)
-    seconds = len(by_vehicle[platoon[1]]) / 1000 if len(platoon) > 1 else 0
+    seen_all = _read_status(leader_path)
+    by_vehicle = {f: (seen_all["vehicle"] == f) for f in platoon[1:]}
+    seconds = int(by_vehicle[platoon[1]].sum()) / 1000 if len(platoon) > 1 else 0
     leader_channel = _channel_use(run_dir, leader, seconds)
     followers, errors = {}, []
     for follower in platoon[1:]:
         path = run_dir / f"status-{follower}.csv"
         if not path.exists():
             continue
-        mine = _read_log(path)
-        theirs = {int(r["k"]): r for r in by_vehicle[follower]}
-        rows = [(r, theirs[int(r["k"])]) for r in mine if int(r["k"]) in theirs and theirs[int(r["k"])]["d_hat_m"] != ""]
-        true = [r for r, _ in rows]
-        seen = [t for _, t in rows]
-        d, v = _column(true, "d_m"), _column(true, "v_mps")
-        d_hat, v_hat = _column(seen, "d_hat_m"), _column(seen, "v_hat_mps")
+        mine = _read_status(path)
+        # The leader's estimates of this follower (one row per ms, in order), matched by ms to its own rows.
+        theirs = by_vehicle[follower] & ~np.isnan(seen_all["d_hat_m"])
+        their_k = seen_all["k"][theirs]
+        matched = np.isin(mine["k"], their_k)
+        at = np.searchsorted(their_k, mine["k"][matched])
+        d, v = mine["d_m"][matched], mine["v_mps"][matched]
+        d_hat, v_hat = seen_all["d_hat_m"][theirs][at], seen_all["v_hat_mps"][theirs][at]
         error = np.abs(d_hat - d) + np.abs(v_hat - v)
         errors.append(error)
-        aligned = np.sum((_column(true, "d_hat_m") == d_hat) & (_column(true, "v_hat_mps") == v_hat))
+        aligned = np.sum((mine["d_hat_m"][matched] == d_hat) & (mine["v_hat_mps"][matched] == v_hat))
+        n_rows = int(matched.sum())
         app_path = run_dir / f"app-{follower}.json"
         app = json.loads(app_path.read_text()) if app_path.exists() else {}
         sent = app.get("sent", {})
-        seconds = len(mine) / 1000
+        seconds = mine["k"].size / 1000
         from_ms = app.get("first_command_ms")
         from_ms = 0 if from_ms is None else from_ms
-        gaps = [float(r["d_m"]) for r in mine if int(r["k"]) >= from_ms]
-        shortfall = scenario.control.desired_gap_m - min(gaps) if gaps else math.nan
+        gaps = mine["d_m"][mine["k"] >= from_ms]
+        shortfall = scenario.control.desired_gap_m - float(gaps.min()) if gaps.size else math.nan
         use = _channel_use(run_dir, follower, seconds)
         followers[str(follower)] = {
             "status_packets_per_s": sent.get("status", 0) / seconds if seconds else math.nan,
@@ -1015,7 +1041,7 @@ def _platoon_status(scenario, run_dir: Path, platoon) -> tuple[dict | None, np.n
             "error_mean": float(error.mean()) if error.size else math.nan,
             "error_p95": float(np.percentile(error, 95)) if error.size else math.nan,
             "error_max": float(error.max()) if error.size else math.nan,
-            "aligned_fraction": float(aligned / len(rows)) if rows else math.nan,
+            "aligned_fraction": float(aligned / n_rows) if n_rows else math.nan,
             "max_gap_shortfall_m": float(shortfall),
             "gap_shortfall_from_ms": from_ms,
         }
@@ -1029,7 +1055,7 @@ def _channel_use(run_dir: Path, vehicle: int, seconds: float) -> dict:
 
     log = run_dir / f"vehicle-{vehicle}.csv"
     app = run_dir / f"app-{vehicle}.json"
-    tx = sum(1 for r in _read_log(log) if r["event"] == "tx" and int(r["subframe"]) < seconds * 1000) if log.exists() else 0
+    tx = int(np.sum(_read_table(log, ("subframe",), (TX,))["subframe"] < seconds * 1000)) if log.exists() else 0
     messages = sum(json.loads(app.read_text())["sent"].values()) if app.exists() else 0
     return {"transmissions_per_s": tx / seconds if seconds else math.nan,
             "messages_per_s": messages / seconds if seconds else math.nan}

@@ -48,7 +48,7 @@ from hil.lifetime import signal_behind
 from hil.scenario import Scenario
 from node.mac import SensingBuffers, channel_busy_ratios, record_sensing, warm_up as warm_up_mac
 from node.eventlog import LOG_FIELDS, cbr_row, end_row, log_line, reception_rows, rsrps_to_dbm, tx_rows
-from node.stack import CBR_EVERY_MS, STATUS_FIELDS, VehicleStack
+from node.stack import CBR_EVERY_MS, STATUS_HEADER, VehicleStack, status_text
 from radio.abstraction.receptions import SubframeAbstraction
 from radio.channel.scene import ChannelScene
 from radio.numerology import numerology_for_bandwidth
@@ -187,9 +187,8 @@ class SystemLevel:
         status_files = {}
         for i, stack in enumerate(self.stacks):
             if stack.app is not None:
-                handle = (run_dir / f"status-{self.ids[i]}.csv").open("w", newline="")
-                status_files[i] = (handle, csv.writer(handle))
-                status_files[i][1].writerow(STATUS_FIELDS)
+                status_files[i] = handle = (run_dir / f"status-{self.ids[i]}.csv").open("w", newline="")
+                handle.write(STATUS_HEADER)
         occupancy_file = (run_dir / "occupancy.csv").open("w", newline="")
         occupancy = csv.writer(occupancy_file)
         occupancy.writerow(("subframe", "transmitters", "n_on_air"))
@@ -212,8 +211,8 @@ class SystemLevel:
             commands = {}
             self._warm_up()
             self._build_all(0, state, np.arange(len(self.ids)))
-            for i, (handle, writer) in status_files.items():
-                writer.writerows(self.stacks[i].status_rows(0))
+            for i, handle in status_files.items():
+                handle.write(status_text(self.stacks[i].status_rows(0)))
             if world is not None and last > 0:
                 commands = {self.ids[i]: stack.command(state) for i, stack in enumerate(self.stacks)}
             started = time.monotonic()
@@ -238,16 +237,17 @@ class SystemLevel:
                     due = self.batch[self.wake[self.batch] == k + 1] if self.batch.size else self.batch
                     self._build_all(k + 1, following, np.concatenate([np.array(self.single, np.int64), due]))
                 deliver_k = k + 1 if k < last else k
+                deliveries = outcome.deliveries() if self.hear_together else None
                 for i in self.single:
                     stack = self.stacks[i]
                     if self.hear_together:  # heard with the others below; its frames now, as hear() would
-                        for block in outcome.delivered(i):
+                        for block in deliveries.get(i, ()):
                             stack.deliver_block(deliver_k, block)
                     else:
                         for row in stack.hear(k, outcome.reception(i), deliver_k):
                             self.logs.add(i, log_line(row))
                     if i in status_files and k < last:
-                        status_files[i][1].writerows(stack.status_rows(k + 1))
+                        status_files[i].write(status_text(stack.status_rows(k + 1)))
                     if world is not None and k + 1 < last and (k + 1) % period == 0:
                         commands[self.ids[i]] = stack.command(following)
                 if self.hear_together:
@@ -283,7 +283,7 @@ class SystemLevel:
                 self.logs.add(i, end)
             self._flush(status_files, occupancy_file)
             self.logs.close()
-            for handle, _ in status_files.values():
+            for handle in status_files.values():
                 handle.close()
             occupancy_file.close()
             if trajectory is not None:
@@ -367,7 +367,7 @@ class SystemLevel:
 
     def _flush(self, status_files, occupancy_file) -> None:
         self.logs.flush()
-        for handle, _ in status_files.values():
+        for handle in status_files.values():
             handle.flush()
         occupancy_file.flush()
 

@@ -51,6 +51,10 @@ class Outbox:
     def take(self, k: int, frames, mac) -> tuple[Transmission, object] | tuple[None, None]:
         """(transmission, grant) for ms k, or (None, None): `frames` made in ms k join the outbox, the MAC
         (node.mac.SpsMac) is asked for a grant, and a granted subframe carries what fits."""
+        if not frames and not self._waiting:  # most ms: nothing to send, the MAC is only told the time
+            self._leftover = False
+            mac.grant(k, None)
+            return None, None
         kept = [e for e in self._waiting if e[1] > k - self.stale_ms]
         self.dropped_stale += len(self._waiting) - len(kept)
         ready_at = k + self.latency_ms

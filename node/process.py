@@ -34,7 +34,7 @@ from hil.lifetime import signal_behind
 from node.config import NodeConfig
 from node.eventlog import LOG_FIELDS, end_row, tx_row
 from node.mac import warm_up as warm_up_mac
-from node.stack import STATUS_FIELDS, VehicleStack
+from node.stack import STATUS_FIELDS, STATUS_HEADER, VehicleStack, status_text
 from radio.iq import FrontEndTimeout, IqFormatError
 from radio.numerology import numerology_for_bandwidth
 from radio.sidelink.receiver import SidelinkReceiver
@@ -132,10 +132,8 @@ def run_node(config: NodeConfig, front, out_dir: Path, bridge=None) -> int:
     log_path = out_dir / f"vehicle-{node_id}.csv"
     code = 0
     status_handle = (out_dir / f"status-{node_id}.csv").open("w", newline="") if radio.app else None
-    status_log = None
     if status_handle is not None:
-        status_log = csv.writer(status_handle)
-        status_log.writerow(STATUS_FIELDS)
+        status_handle.write(STATUS_HEADER)
     with log_path.open("w", newline="") as handle, front:
         log = csv.DictWriter(handle, fieldnames=LOG_FIELDS)
         log.writeheader()
@@ -165,8 +163,8 @@ def run_node(config: NodeConfig, front, out_dir: Path, bridge=None) -> int:
                 row = state.index(node_id)
                 tell_presence(0)
             send(0)
-            if status_log is not None:
-                status_log.writerows(radio.stack.status_rows(0))
+            if status_handle is not None:
+                status_handle.write(status_text(radio.stack.status_rows(0)))
             period = config.control_period_ms
             if bridge is not None and last > 0:
                 bridge.command(0, node_id, radio.stack.command(state))
@@ -192,8 +190,8 @@ def run_node(config: NodeConfig, front, out_dir: Path, bridge=None) -> int:
                 # The application hears RX_k in ms k+1, the ms it last stepped (at the end: k itself).
                 deliver_k = k + 1 if k < last else k
                 log.writerows(radio.hear(k, received, deliver_k))
-                if status_log is not None and k < last:
-                    status_log.writerows(radio.stack.status_rows(k + 1))
+                if status_handle is not None and k < last:
+                    status_handle.write(status_text(radio.stack.status_rows(k + 1)))
                 if bridge is not None and k + 1 < last and (k + 1) % period == 0:
                     bridge.command(k + 1, node_id, radio.stack.command(state))
                 completed = k + 1

@@ -25,14 +25,25 @@ from radio.sidelink.pscch import PSCCH_CYCLIC_SHIFTS
 from radio.sidelink.transmitter import SidelinkTransmission, make_transmission
 from sumo_bridge.protocol import WorldState
 
-__all__ = ["VehicleStack", "STATUS_FIELDS", "CBR_EVERY_MS"]
+__all__ = ["VehicleStack", "STATUS_FIELDS", "STATUS_HEADER", "CBR_EVERY_MS", "status_text"]
 
 CYCLIC_SHIFT_BLOCK = 64
 CBR_EVERY_MS = 100  # a vehicle with a MAC logs its channel busy ratio this often (a "cbr" row)
 
 # status-<id>.csv (with an application): the statuses every ms; vehicle-<id>.csv: node.eventlog.
 STATUS_FIELDS = ("k", "vehicle", "d_m", "v_mps", "a_mps2", "d_hat_m", "v_hat_mps", "sent")
+STATUS_HEADER = ",".join(STATUS_FIELDS) + "\r\n"
 NEVER = 1 << 62  # a subframe no run reaches
+
+
+def status_text(rows) -> str:
+    """status-<id>.csv's lines of VehicleStack.status_rows (a csv file, \\r\\n line ends, as csv.writer
+    writes them): the statuses to the micro-unit (µm, µm/s, µm/s^2, "%.6f"), far below any sensor's
+    noise, because the shortest repr of every float cost a sixth of a multi-platoon run; the true
+    status (d, v, a) and the estimate (d_hat, v_hat) are each all numbers or all empty."""
+    return "".join([(f"{k},{vehicle},{d:.6f},{v:.6f},{a:.6f}," if d != "" else f"{k},{vehicle},,,,")
+                    + (f"{d_hat:.6f},{v_hat:.6f},{sent}\r\n" if d_hat != "" else f",,{sent}\r\n")
+                    for k, vehicle, d, v, a, d_hat, v_hat, sent in rows])
 
 
 class VehicleStack:

@@ -597,7 +597,7 @@ class SubframeOutcome:
         self.rsrp_mw = np.zeros(0)
         self.layouts = []
         self._noise_floor = abstraction._noise_floor
-        self._blocks: dict[int, bytes] = {}  # delivered()'s packed transport blocks, by transmission
+        self._blocks: dict[int, bytes] = {}  # deliveries()' packed transport blocks, by transmission
 
     def _column(self, node_index: int) -> int | None:
         """The receiver column of a node, None if it is not a receiver (it transmitted, or is off the road)."""
@@ -609,21 +609,18 @@ class SubframeOutcome:
         lo, hi = np.searchsorted(self.rx, [c, c + 1])
         return int(lo), int(hi)
 
-    def delivered(self, node_index: int) -> list[bytes]:
-        """The transport blocks one node decoded with their CRC passed, as bytes (np.packbits of each, as
-        a vehicle stack delivers a SubframeReception's), in reception order; each packed once per
-        subframe however many decode it."""
-        c = self._column(node_index)
-        if c is None or self.idle[c]:
-            return []
-        lo, hi = self._decoded_range(c)
-        out = []
-        for t, ok in zip(self.tx[lo:hi].tolist(), self.crc_ok[lo:hi].tolist()):
-            if ok:
-                block = self._blocks.get(t)
-                if block is None:
-                    block = self._blocks[t] = np.packbits(self.on_air[t][1].transport_block).tobytes()
-                out.append(block)
+    def deliveries(self) -> dict[int, list[bytes]]:
+        """{node index: the transport blocks it decoded with their CRC passed, as bytes (np.packbits of
+        each, as a vehicle stack delivers a SubframeReception's), in reception order} for every node that
+        decoded one; each block packed once however many decode it."""
+        out: dict[int, list[bytes]] = {}
+        blocks = self._blocks
+        ok = self.crc_ok
+        for node, t in zip(self.receivers[self.rx[ok]].tolist(), self.tx[ok].tolist()):
+            block = blocks.get(t)
+            if block is None:
+                block = blocks[t] = np.packbits(self.on_air[t][1].transport_block).tobytes()
+            out.setdefault(node, []).append(block)
         return out
 
     def reception(self, node_index: int) -> SubframeReception | None:
