@@ -405,6 +405,9 @@ def main(argv: list[str] | None = None) -> int:
     from hil.plots_platoons import add_platoons_parser
 
     add_platoons_parser(sub)
+    from hil.aoi import add_aoi_parser
+
+    add_aoi_parser(sub)
     _process_parser(sub)
     args = parser.parse_args(argv)
     return args.func(args)

@@ -251,7 +251,8 @@ def write_results(scenario: Scenario, run_dir: Path, code: int, completed: int, 
     data_age.csv, cbr.csv) and the plots (prr_by_distance.png, cdf.png, ...) of a run directory whose
     logs cover `completed` subframes (either level of detail writes the same logs); collisions: the
     world's list, None without a world, "unreadable" when its file was; link_range_m: the range of the
-    links whose update delay and data age count (None: hil.results.LINK_RANGE_M)."""
+    links whose update delay and data age count (None: hil.results.LINK_RANGE_M). The figures only
+    with scenario.run.plots."""
     from hil.plots import plot_cdfs, plot_prr_by_distance, plot_status, plot_trajectory
     from hil.results import LINK_RANGE_M, analyse_run, compute_status_metrics, json_safe, write_tables
 
@@ -263,12 +264,17 @@ def write_results(scenario: Scenario, run_dir: Path, code: int, completed: int, 
     if status is not None:
         metrics["status"] = status
         followers = status["platoons"][str(status["leader"])]["followers"]  # the first platoon's view
-        if followers:
+        if followers and scenario.run.plots:
             plot_status(run_dir, status["leader"], followers, run_dir / "status.png", scenario.name)
     if collisions is not None:
         metrics["collisions"] = None if collisions == "unreadable" else collisions
+        # A scalar for sweeps: the vehicle pairs that collided (SUMO reports a pair every step they overlap).
+        metrics["collided_pairs"] = (None if collisions == "unreadable"
+                                     else len({tuple(sorted(c["vehicles"])) for c in collisions}))
     (run_dir / "metrics.json").write_text(json.dumps(json_safe(metrics), indent=2, allow_nan=False))
     write_tables(analysis, run_dir)
+    if not scenario.run.plots:
+        return metrics
     if metrics["attempts"]:
         plot_prr_by_distance(metrics, run_dir / "prr_by_distance.png", scenario.name, analysis.prr_rows)
     if any(h.sum() for h in analysis.histograms.values()) or analysis.cbr.size:

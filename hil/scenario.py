@@ -54,6 +54,7 @@ class RunConfig:
     # How the processes wait for each other: spin (poll + sched_yield for up to SPIN_WAIT_S, then block),
     # block, or auto = spin when the testbed has at most 3 processes per CPU (`spin_wait_s`).
     wait: str = "auto"
+    plots: bool = True  # the run's figures (*.png); a sweep's many runs may leave them out (run.plots=false)
 
     def _validate(self, at: str) -> None:
         _require(self.duration_ms >= 1, f"{at}.duration_ms", "must be at least 1")

@@ -63,6 +63,15 @@ def test_every_platoon_runs_its_own_leader_and_followers(tmp_path):
     shortfalls = [p["max_gap_shortfall_m"] for p in status["platoons"].values()]
     assert status["overall"]["max_gap_shortfall_m"] == max(shortfalls)
     assert status["leader"] == 1 and (tmp_path / "status.png").exists()
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["collided_pairs"] == len({tuple(sorted(c["vehicles"])) for c in metrics["collisions"]})
+
+
+def test_a_run_without_figures_writes_every_table(tmp_path):
+    # run.plots = false (a sweep's runs): metrics.json and the CSV tables, no *.png.
+    outcome = run_system(load(fleet(count=1, size=2), ["run.duration_ms=300", "run.plots=false"]), tmp_path)
+    assert outcome.exit_code == 0 and "status" in outcome.metrics
+    assert (tmp_path / "prr_by_distance.csv").exists() and not list(tmp_path.glob("*.png"))
 
 
 def test_the_papers_multi_platoon_scenario_loads_with_its_stated_settings():

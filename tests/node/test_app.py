@@ -275,3 +275,17 @@ def test_a_missing_gap_holds_the_last_one_instead_of_zero():
     follower.step(1, state(1, 7.0, 10.0, 10.0))
     follower.step(2, state(2, math.nan, 10.0, 10.0))
     assert follower.source.observed[0] == 7.0 and follower.log_rows(2)[0][2] == 7.0
+
+
+def test_status_lines_are_a_csv_file_of_the_rows_to_the_micro_unit():
+    import csv
+    import io
+
+    from node.stack import STATUS_FIELDS, STATUS_HEADER, status_text
+
+    rows = [(7, 2, 5.0000012200000015, 10.0, -0.0123456789, 5.003455841920648, 10.008216181435012, "status;calibration"),
+            (7, 3, "", "", "", "", "", ""), (8, 2, 4.9, 9.5, 0.25, "", "", "")]
+    parsed = list(csv.DictReader(io.StringIO(STATUS_HEADER + status_text(rows), newline="")))
+    assert [tuple(r[f] for f in STATUS_FIELDS) for r in parsed] == [
+        ("7", "2", "5.000001", "10.000000", "-0.012346", "5.003456", "10.008216", "status;calibration"),
+        ("7", "3", "", "", "", "", "", ""), ("8", "2", "4.900000", "9.500000", "0.250000", "", "", "")]
