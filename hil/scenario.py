@@ -278,7 +278,10 @@ class FleetConfig:
     count > 0 the loader makes the [[vehicles]] (ids 1..count x size) and the [[platoons]] itself.
     Platoon p drives in slot p mod (2 x lanes): forward lane 0, backward lane 0, forward lane 1, ...;
     the platoons of one slot follow each other spacing_m apart (last bumper to the next leader), the
-    first leader at first_leader_m."""
+    first leader at first_leader_m. `background` vehicles (ids after the platoons') carry the
+    generator's traffic ([traffic]; scheduler = "mac" for the Mode 4 MAC) and no application: each
+    drives alone on the leaders' profile, so it keeps its distance to the platoons, ahead of the first
+    leader of its slot (background vehicle b in slot b mod slots), spacing_m apart."""
 
     count: int = 0  # platoons; 0: none generated
     size: int = 8  # vehicles per platoon, leader included
@@ -288,12 +291,15 @@ class FleetConfig:
     first_leader_m: float = 0.0  # 0: as far along the road as the slot's platoons fit
     leader_profile: str = "constant"
     profile_table: tuple[tuple[float, ...], ...] = ()
+    background: int = 0  # vehicles with the generator's traffic beside the platoons
 
     def _validate(self, at: str) -> None:
         _require(0 <= self.count <= MAX_VEHICLES, f"{at}.count", f"must be in 0..{MAX_VEHICLES}")
         _require(1 <= self.size <= MAX_VEHICLES, f"{at}.size", f"must be in 1..{MAX_VEHICLES}")
-        _require(self.count * self.size <= MAX_VEHICLES, f"{at}.count",
-                 f"{self.count} platoons of {self.size} make more than {MAX_VEHICLES} vehicles")
+        _require(self.background >= 0, f"{at}.background", "must not be negative")
+        _require(self.count * self.size + self.background <= MAX_VEHICLES, f"{at}.count",
+                 f"{self.count} platoons of {self.size} and {self.background} background vehicles make more "
+                 f"than {MAX_VEHICLES} vehicles")
         _require(self.gap_m >= 0 and self.spacing_m >= 0, f"{at}.gap_m", "gaps must not be negative")
         _require(self.first_leader_m >= 0, f"{at}.first_leader_m", "must not be negative")
 
@@ -312,6 +318,14 @@ class FleetConfig:
                              "lane": slot // 2 if world.two_way else slot,
                              "direction": "backward" if world.two_way and slot % 2 else "forward",
                              "leader_start_m": first - row * (length + self.spacing_m),
+                             "leader_profile": self.leader_profile, "profile_table": self.profile_table})
+        for b in range(self.background):  # a platoon of one: no application (AppSection.platoons)
+            slot, row = b % slots, b // slots
+            vehicles.append({"id": self.count * self.size + b + 1})
+            platoons.append({"vehicles": [vehicles[-1]["id"]], "gaps_m": [], "speed_mps": self.speed_mps,
+                             "lane": slot // 2 if world.two_way else slot,
+                             "direction": "backward" if world.two_way and slot % 2 else "forward",
+                             "leader_start_m": first + (row + 1) * (world.vehicle_length_m + self.spacing_m),
                              "leader_profile": self.leader_profile, "profile_table": self.profile_table})
         return vehicles, platoons
 
@@ -336,7 +350,7 @@ class AppSection:
 
     mode: str = "none"  # none, predictive, baseline
     leader: int = -1  # -1: the first vehicle of the first platoon
-    platoons: str = "first"  # first: the platoon `leader` leads; all: every [[platoons]] entry runs it
+    platoons: str = "first"  # first: the platoon `leader` leads; all: every [[platoons]] entry of 2+ vehicles runs it
     baseline_interval_ms: int = 10
     control_every_ms: int = 10  # the leader's CACC period (paper: 10 ms)
 
@@ -531,10 +545,11 @@ class Scenario:
                 raise ScenarioError(f"{at}.mcs: {error}") from None
 
     def app_platoons(self) -> tuple[tuple[int, ...], ...]:
-        """The platoons (leader first) that run the application: every one (app.platoons = "all"), or
-        the one app.leader leads (default the first); () if that leader leads none."""
+        """The platoons (leader first) that run the application: every one with followers (app.platoons =
+        "all"; a vehicle alone is no platoon of it), or the one app.leader leads (default the first); ()
+        if that leader leads none."""
         if self.app.platoons == "all":
-            return tuple(p.vehicles for p in self.platoons)
+            return tuple(p.vehicles for p in self.platoons if len(p.vehicles) > 1)
         leader = self.app.leader if self.app.leader >= 0 else (self.platoons[0].vehicles[0] if self.platoons else -1)
         return tuple(p.vehicles for p in self.platoons if p.vehicles[0] == leader)[:1]
 

@@ -67,6 +67,28 @@ def test_every_platoon_runs_its_own_leader_and_followers(tmp_path):
     assert metrics["collided_pairs"] == len({tuple(sorted(c["vehicles"])) for c in metrics["collisions"]})
 
 
+def test_background_vehicles_carry_the_generators_traffic_beside_the_platoons(tmp_path):
+    document = fleet(count=2, size=3, fleet={"background": 3, "spacing_m": 40.0},
+                     traffic={"scheduler": "mac", "period_ms": 100, "payload_bytes": 190})
+    s = load(document)
+    assert [v.id for v in s.vehicles] == list(range(1, 10))
+    assert s.app_platoons() == ((1, 2, 3), (4, 5, 6))  # a vehicle alone is no platoon of the application
+    lone = s.platoons[2:]
+    assert [p.vehicles for p in lone] == [(7,), (8,), (9,)]
+    assert [(p.direction, p.lane) for p in lone] == [("forward", 0), ("backward", 0), ("forward", 1)]
+    # Ahead of the first leader of its slot, one vehicle length + spacing_m, on the leaders' profile.
+    assert lone[0].leader_start_m == pytest.approx(s.platoons[0].leader_start_m + 5.0 + 40.0)
+    assert {p.leader_profile for p in lone} == {"hil3_pulse"}
+    assert s.node_config(7).app is None and s.node_config(7).traffic.scheduler == "mac"
+    outcome = run_system(s, tmp_path)
+    assert outcome.exit_code == 0 and set(outcome.metrics["status"]["platoons"]) == {"1", "4"}
+    for v in (7, 8, 9):  # 2.5 s of 190 B every 100 ms, each granted by its MAC
+        assert 20 <= (tmp_path / f"vehicle-{v}.csv").read_text().count(",tx,") <= 26
+        assert not (tmp_path / f"status-{v}.csv").exists()
+    with pytest.raises(ScenarioError, match="fleet.background"):
+        load(fleet(fleet={"background": -1}))
+
+
 def test_a_run_without_figures_writes_every_table(tmp_path):
     # run.plots = false (a sweep's runs): metrics.json and the CSV tables, no *.png.
     outcome = run_system(load(fleet(count=1, size=2), ["run.duration_ms=300", "run.plots=false"]), tmp_path)
