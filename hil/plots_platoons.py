@@ -46,8 +46,7 @@ class PlatoonsRun:
 
 @dataclass(frozen=True)
 class RunSettings:
-    """The few settings of a run the figure needs, from its scenario.json (the resolved scenario, which
-    hil.scenario.load does not take back: a [fleet] beside the vehicles it made)."""
+    """The few settings of a run the figure needs, from its scenario (scenario.json)."""
 
     mode: str
     baseline_interval_ms: int
@@ -58,15 +57,11 @@ class RunSettings:
     all_platoons: bool  # app.platoons = "all"
 
     @classmethod
-    def from_dict(cls, document: dict) -> "RunSettings":
-        app, platoons = document["app"], [tuple(p["vehicles"]) for p in document["platoons"]]
-        if app["platoons"] != "all":  # Scenario.app_platoons: the one app.leader leads (default the first)
-            leader = app["leader"] if app["leader"] >= 0 else (platoons[0][0] if platoons else -1)
-            platoons = [p for p in platoons if p[0] == leader][:1]
-        predictive = document["predictive"]
-        return cls(app["mode"], int(app["baseline_interval_ms"]), bool(predictive["corrections"]),
-                   bool(predictive["repair_lost_status"]),
-                   float(document["control"]["desired_gap_m"]), tuple(platoons), app["platoons"] == "all")
+    def of(cls, scenario) -> "RunSettings":
+        """The settings of a hil.scenario.Scenario."""
+        app, predictive = scenario.app, scenario.predictive
+        return cls(app.mode, app.baseline_interval_ms, predictive.corrections, predictive.repair_lost_status,
+                   scenario.control.desired_gap_m, scenario.app_platoons(), app.platoons == "all")
 
 
 def default_label(settings: RunSettings) -> str:
@@ -82,14 +77,16 @@ def default_label(settings: RunSettings) -> str:
 
 
 def run_settings(run_dir: Path) -> RunSettings:
-    """A run directory's RunSettings, from its scenario.json."""
+    """A run directory's RunSettings, from its scenario.json (the resolved scenario, which loads again)."""
+    from hil.scenario import ScenarioError, load
+
     path = run_dir / "scenario.json"
     try:
-        return RunSettings.from_dict(json.loads(path.read_text()))
+        return RunSettings.of(load(json.loads(path.read_text())))
+    except ScenarioError as error:  # a ValueError: first
+        raise PlatoonsFigureError(f"{run_dir}: scenario.json is not a scenario ({error})") from error
     except (OSError, ValueError) as error:
         raise PlatoonsFigureError(f"{run_dir}: no readable scenario.json ({error})") from error
-    except (KeyError, TypeError, IndexError) as error:
-        raise PlatoonsFigureError(f"{run_dir}: scenario.json lacks the application settings ({error!r})") from error
 
 
 def _columns(path: Path, names: tuple[str, ...], floats: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
@@ -236,7 +233,7 @@ def write_platoons_png(runs: list[PlatoonsRun], path: Path) -> Path:
 def platoons_for_run(scenario, run_dir: Path) -> Path | None:
     """A multi-platoon run's own single-column platoons.png (write_results); None for a scenario
     without app.platoons = "all" or a run without status logs."""
-    settings = RunSettings.from_dict(scenario.to_dict())
+    settings = RunSettings.of(scenario)
     if settings.mode == "none" or not settings.all_platoons:
         return None
     try:
