@@ -68,14 +68,6 @@ _MISSING = -(1 << 62)  # an empty integer field
 
 # ---- reading the logs -------------------------------------------------------------------------------
 
-def _read_log(path: Path) -> list[dict]:
-    """The rows of a CSV log; a last line cut off mid-write (a process killed with SIGKILL) is dropped."""
-    text = path.read_text()
-    if text and not text.endswith("\n"):
-        text = text[:text.rfind("\n") + 1]
-    return [row for row in csv.DictReader(text.splitlines()) if None not in row.values()]
-
-
 @numba.njit(cache=True)
 def _parse_number(buf, s, e):
     """(value, ok) of the ASCII number buf[s:e]: NaN for an empty field; decimal with an optional
@@ -299,7 +291,7 @@ def _read_table(path: Path, names: tuple[str, ...], keep_events=None, optional=(
     keep_events (codes; None: every row); names[0] is read in every row and its maximum over all rows
     returned. needs ({code: names}) limits what a kept event's rows read (the rest is empty). A missing
     column of `optional` reads as empty; any other missing column, or a field that is not a number, is
-    an error naming the file, line and column. A last line cut off mid-write is dropped, as in _read_log."""
+    an error naming the file, line and column. A last line cut off mid-write (a killed process) is dropped."""
     buf = np.fromfile(path, np.uint8)  # writable: numba reads a read-only buffer at half the speed
     count, header_end, last = _newlines(buf)
     buf = buf[:last + 1]

@@ -597,7 +597,6 @@ class SubframeOutcome:
         self.rsrp_mw = np.zeros(0)
         self.layouts = []
         self._noise_floor = abstraction._noise_floor
-        self._blocks: dict[int, bytes] = {}  # deliveries()' packed transport blocks, by transmission
 
     def _column(self, node_index: int) -> int | None:
         """The receiver column of a node, None if it is not a receiver (it transmitted, or is off the road)."""
@@ -614,7 +613,7 @@ class SubframeOutcome:
         each, as a vehicle stack delivers a SubframeReception's), in reception order} for every node that
         decoded one; each block packed once however many decode it."""
         out: dict[int, list[bytes]] = {}
-        blocks = self._blocks
+        blocks: dict[int, bytes] = {}  # packed, by transmission
         ok = self.crc_ok
         for node, t in zip(self.receivers[self.rx[ok]].tolist(), self.tx[ok].tolist()):
             block = blocks.get(t)
