@@ -129,9 +129,10 @@ def write_aoi(baseline_dir: Path, predictive_dir: Path | None, out: Path, title:
         if name == "collision_share":
             hd = [s["half_duplex_share"][0] for _, s in table]
             ax.plot(xs, hd, "s--", color="C1", label="status-unaware (half duplex)")
-        if predictive is not None and name != "collision_share":
+        if predictive is not None:
             m, h = predictive[name]
-            ax.axhline(m, color="C3", label="parallel communications")
+            ax.axhline(m, color="C3", label="parallel communications"
+                       + (" (collisions)" if name == "collision_share" else ""))
             if math.isfinite(h):
                 ax.axhspan(m - h, m + h, color="C3", alpha=0.15)
         ax.set_ylabel(label)
