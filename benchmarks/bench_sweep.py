@@ -19,7 +19,7 @@ figures), on a LocalCluster of one worker per core, into --out (kept: `hil aoi O
 Baseline in the same process: one point (40 ms) run serially first. Printed: the wall time, per run in
 its worker, and the overhead per point (wall x workers / points - the serial run).
 
-    .venv/bin/python benchmarks/bench_sweep.py --aoi [--count 3] [--seeds 5] [--out sweeps/aoi-baseline]
+    .venv/bin/python benchmarks/bench_sweep.py --aoi [--count 2] [--seeds 5] [--out sweeps/aoi-baseline]
 """
 from __future__ import annotations
 
@@ -78,7 +78,7 @@ def main() -> int:
     parser.add_argument("--seeds", type=int, default=None, help="seeds per point (default 4; --aoi: 5)")
     parser.add_argument("--duration-ms", type=int, default=2000)
     parser.add_argument("--aoi", action="store_true", help="the Fig. \"aoi\" sweep (see the docstring)")
-    parser.add_argument("--count", type=int, default=3, help="--aoi: platoons of 8")
+    parser.add_argument("--count", type=int, default=2, help="--aoi: platoons of 8 (the README's figure: 2)")
     parser.add_argument("--out", type=Path, default=ROOT / "sweeps" / "aoi-baseline", help="--aoi: the sweep directory")
     args = parser.parse_args()
     if args.aoi:

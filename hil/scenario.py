@@ -314,20 +314,21 @@ class FleetConfig:
             slot, row = p % slots, p // slots
             ids = list(range(p * self.size + 1, (p + 1) * self.size + 1))
             vehicles += [{"id": i} for i in ids]
-            platoons.append({"vehicles": ids, "gaps_m": [self.gap_m] * (self.size - 1), "speed_mps": self.speed_mps,
-                             "lane": slot // 2 if world.two_way else slot,
-                             "direction": "backward" if world.two_way and slot % 2 else "forward",
-                             "leader_start_m": first - row * (length + self.spacing_m),
-                             "leader_profile": self.leader_profile, "profile_table": self.profile_table})
+            platoons.append(self._platoon(world, ids, slot, first - row * (length + self.spacing_m)))
         for b in range(self.background):  # a platoon of one: no application (AppSection.platoons)
             slot, row = b % slots, b // slots
             vehicles.append({"id": self.count * self.size + b + 1})
-            platoons.append({"vehicles": [vehicles[-1]["id"]], "gaps_m": [], "speed_mps": self.speed_mps,
-                             "lane": slot // 2 if world.two_way else slot,
-                             "direction": "backward" if world.two_way and slot % 2 else "forward",
-                             "leader_start_m": first + (row + 1) * (world.vehicle_length_m + self.spacing_m),
-                             "leader_profile": self.leader_profile, "profile_table": self.profile_table})
+            platoons.append(self._platoon(world, [vehicles[-1]["id"]], slot,
+                                          first + (row + 1) * (world.vehicle_length_m + self.spacing_m)))
         return vehicles, platoons
+
+    def _platoon(self, world: "WorldConfig", ids: list[int], slot: int, leader_start_m: float) -> dict:
+        """The [[platoons]] table of these vehicles in a slot, its leader at leader_start_m."""
+        return {"vehicles": ids, "gaps_m": [self.gap_m] * (len(ids) - 1), "speed_mps": self.speed_mps,
+                "lane": slot // 2 if world.two_way else slot,
+                "direction": "backward" if world.two_way and slot % 2 else "forward",
+                "leader_start_m": leader_start_m, "leader_profile": self.leader_profile,
+                "profile_table": self.profile_table}
 
 
 @dataclass(frozen=True)
