@@ -10,7 +10,8 @@ reports it too (`collided_pairs`). Beside it, to show why, the PRR over every li
 share of the attempts lost to collisions and to half duplex (hil.results).
 
 aoi.png: the three panels against the interval, mean and 95 % confidence interval over seeds
-(hil.sweep_plot.mean_ci95), parallel communications as a band at the same density. aoi.csv: the same
+(hil.sweep_plot.mean_ci95), parallel communications as a band at the same density (the two sweeps'
+runs must have one vehicle count). aoi.csv: the same
 numbers, one row per interval and one for parallel communications; the optimum (the interval of the
 smallest mean minimum safe distance) is printed.
 """
@@ -93,7 +94,14 @@ def aoi_table(baseline_dir: Path, predictive_dir: Path | None = None) -> tuple[l
     for r in rows:
         by_interval.setdefault(float(r[INTERVAL]), []).append(r)
     table = [(x, _stats(rs)) for x, rs in sorted(by_interval.items())]
-    return table, _stats(_runs(predictive_dir, "predictive")) if predictive_dir is not None else None
+    if predictive_dir is None:
+        return table, None
+    predictive = _runs(predictive_dir, "predictive")
+    counts = ({r.get("vehicles") for r in rows}, {r.get("vehicles") for r in predictive})
+    if counts[0] != counts[1]:
+        raise AoiError(f"{Path(predictive_dir) / 'sweep.csv'}: runs of {sorted(counts[1])} vehicles, the baseline's "
+                       f"of {sorted(counts[0])}: the figure compares the schemes at one density")
+    return table, _stats(predictive)
 
 
 def optimum(table: list[tuple[float, dict]]) -> tuple[float, bool]:

@@ -10,11 +10,11 @@ import pytest
 from hil.aoi import AoiError, aoi_table, optimum, write_aoi
 from hil.cli import main
 
-COLUMNS = ["app.baseline_interval_ms", "seed", "status", "prr", "attempts", "losses.collision", "losses.half_duplex",
+COLUMNS = ["app.baseline_interval_ms", "seed", "status", "vehicles", "prr", "attempts", "losses.collision", "losses.half_duplex",
            "collided_pairs", "status.mode", "status.overall.max_gap_shortfall_m", "status.overall.status_packets_per_s"]
 
 
-def sweep_dir(path, mode, shortfalls, extra=None):
+def sweep_dir(path, mode, shortfalls, extra=None, vehicles=16):
     """A sweep.csv of runs {interval: [shortfall per seed]} (interval None: a predictive sweep's)."""
     path.mkdir()
     with (path / "sweep.csv").open("w", newline="") as handle:
@@ -23,7 +23,7 @@ def sweep_dir(path, mode, shortfalls, extra=None):
         for interval, values in shortfalls.items():
             for seed, value in enumerate(values, 1):
                 writer.writerow({**(extra or {}), "app.baseline_interval_ms": interval if interval is not None else "",
-                                 "seed": seed, "status": "ok", "prr": 0.5, "attempts": 100, "losses.collision": 20,
+                                 "seed": seed, "status": "ok", "vehicles": vehicles, "prr": 0.5, "attempts": 100, "losses.collision": 20,
                                  "losses.half_duplex": 5, "collided_pairs": 0, "status.mode": mode,
                                  "status.overall.max_gap_shortfall_m": value,
                                  "status.overall.status_packets_per_s": 10})
@@ -60,6 +60,13 @@ def test_a_directory_that_cannot_make_the_figure_is_named(tmp_path, make, messag
     path = make(tmp_path / "b")
     with pytest.raises(AoiError, match=message):
         aoi_table(path)
+
+
+def test_a_predictive_sweep_of_another_density_is_refused(tmp_path):
+    baseline = sweep_dir(tmp_path / "b", "baseline", {10: [1.0], 20: [2.0]})
+    predictive = sweep_dir(tmp_path / "p", "predictive", {None: [1.0]}, vehicles=24)
+    with pytest.raises(AoiError, match="one density"):
+        aoi_table(baseline, predictive)
 
 
 def test_a_second_swept_key_is_refused_by_the_command(tmp_path, capsys):
