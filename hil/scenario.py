@@ -309,6 +309,10 @@ class FleetConfig:
         length = self.size * world.vehicle_length_m + (self.size - 1) * self.gap_m  # one platoon, end to end
         per_slot = -(-self.count // slots)
         first = self.first_leader_m or per_slot * (length + self.spacing_m) - self.spacing_m
+        ahead = -(-self.background // slots) * (world.vehicle_length_m + self.spacing_m)  # the background's rows
+        _require(not self.background or first + ahead <= world.length_m, "fleet.background",
+                 f"{self.background} vehicles in {slots} lanes reach {first + ahead:g} m: beyond the "
+                 f"{world.length_m:g} m road")
         vehicles, platoons = [], []
         for p in range(self.count):
             slot, row = p % slots, p // slots

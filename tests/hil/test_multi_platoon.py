@@ -85,8 +85,9 @@ def test_background_vehicles_carry_the_generators_traffic_beside_the_platoons(tm
     for v in (7, 8, 9):  # 2.5 s of 190 B every 100 ms, each granted by its MAC
         assert 20 <= (tmp_path / f"vehicle-{v}.csv").read_text().count(",tx,") <= 26
         assert not (tmp_path / f"status-{v}.csv").exists()
-    with pytest.raises(ScenarioError, match="fleet.background"):
-        load(fleet(fleet={"background": -1}))
+    for background in (-1, 300):  # negative; more rows ahead of the first leaders than the 1500 m road holds
+        with pytest.raises(ScenarioError, match="fleet.background"):
+            load(fleet(fleet={"background": background}))
 
 
 def test_a_run_without_figures_writes_every_table(tmp_path):
