@@ -598,16 +598,6 @@ class SubframeOutcome:
         self.layouts = []
         self._noise_floor = abstraction._noise_floor
 
-    def _column(self, node_index: int) -> int | None:
-        """The receiver column of a node, None if it is not a receiver (it transmitted, or is off the road)."""
-        c = int(np.searchsorted(self.receivers, node_index))
-        return c if c < self.receivers.size and self.receivers[c] == node_index else None
-
-    def _decoded_range(self, c: int) -> tuple[int, int]:
-        """The entries of rx, tx, crc_ok, rsrp_mw that receiver column c decoded (grouped by receiver)."""
-        lo, hi = np.searchsorted(self.rx, [c, c + 1])
-        return int(lo), int(hi)
-
     def deliveries(self) -> dict[int, list[bytes]]:
         """{node index: the transport blocks it decoded with their CRC passed, as bytes (np.packbits of
         each, as a vehicle stack delivers a SubframeReception's), in reception order} for every node that
@@ -624,12 +614,12 @@ class SubframeOutcome:
 
     def reception(self, node_index: int) -> SubframeReception | None:
         """What one node received (None: it transmitted, half duplex), as the IQ receiver reports it."""
-        c = self._column(node_index)
-        if c is None:
+        c = int(np.searchsorted(self.receivers, node_index))
+        if c == self.receivers.size or self.receivers[c] != node_index:
             return None
         if self.idle[c]:
             return self._noise_floor
-        lo, hi = self._decoded_range(c)
+        lo, hi = np.searchsorted(self.rx, [c, c + 1])
         decoded = []
         for t, ok, rsrp in zip(self.tx[lo:hi].tolist(), self.crc_ok[lo:hi].tolist(), self.rsrp_mw[lo:hi].tolist()):
             tx = self.on_air[t][1]
