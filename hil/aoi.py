@@ -54,7 +54,7 @@ def _runs(sweep_dir: Path, mode: str) -> list[dict]:
         raise AoiError(f"{path}: {error.strerror or error}") from None
     if not rows:
         raise AoiError(f"{path}: no finished run")
-    missing = [c for c in (SAFE_DISTANCE, "prr", "attempts", "status.mode") if c not in rows[0]]
+    missing = [c for c in ("seed", SAFE_DISTANCE, "prr", "attempts", "status.mode") if c not in rows[0]]
     if missing:
         raise AoiError(f"{path}: no column {missing[0]!r} (a sweep of a platoon scenario's runs has it)")
     modes = {r["status.mode"] for r in rows}
@@ -92,7 +92,11 @@ def aoi_table(baseline_dir: Path, predictive_dir: Path | None = None) -> tuple[l
                            "density (one value of every other key)")
     by_interval: dict[float, list[dict]] = {}
     for r in rows:
-        by_interval.setdefault(float(r[INTERVAL]), []).append(r)
+        try:
+            interval = float(r[INTERVAL])
+        except ValueError:
+            raise AoiError(f"{Path(baseline_dir) / 'sweep.csv'}: {INTERVAL} {r[INTERVAL]!r} is not a number") from None
+        by_interval.setdefault(interval, []).append(r)
     table = [(x, _stats(rs)) for x, rs in sorted(by_interval.items())]
     if predictive_dir is None:
         return table, None

@@ -297,6 +297,8 @@ class FleetConfig:
         _require(0 <= self.count <= MAX_VEHICLES, f"{at}.count", f"must be in 0..{MAX_VEHICLES}")
         _require(1 <= self.size <= MAX_VEHICLES, f"{at}.size", f"must be in 1..{MAX_VEHICLES}")
         _require(self.background >= 0, f"{at}.background", "must not be negative")
+        _require(self.count > 0 or not self.background, f"{at}.background",
+                 "drives beside the platoons: needs fleet.count > 0 (a road of generator traffic alone is [highway])")
         _require(self.count * self.size + self.background <= MAX_VEHICLES, f"{at}.count",
                  f"{self.count} platoons of {self.size} and {self.background} background vehicles make more "
                  f"than {MAX_VEHICLES} vehicles")
@@ -839,7 +841,7 @@ def load(source: str | Path | dict, overrides: list[str] = ()) -> Scenario:
     for text in overrides:
         _set_path(document, *parse_override(text))
     fleet = document.get("fleet")
-    if isinstance(fleet, dict) and fleet.get("count", 0):
+    if isinstance(fleet, dict) and (fleet.get("count", 0) or fleet.get("background", 0)):
         world = document.get("world")
         vehicles, platoons = _build(FleetConfig, fleet, "fleet").documents(
             _build(WorldConfig, world if isinstance(world, dict) else {}, "world"))

@@ -62,6 +62,17 @@ def test_a_directory_that_cannot_make_the_figure_is_named(tmp_path, make, messag
         aoi_table(path)
 
 
+def test_a_sweep_csv_edited_by_hand_is_named_not_a_traceback(tmp_path):
+    path = sweep_dir(tmp_path / "b", "baseline", {10: [1.0], 20: [2.0]})
+    text = (path / "sweep.csv").read_text()
+    (path / "sweep.csv").write_text(text.replace("\n20,", "\ntwenty,"))
+    with pytest.raises(AoiError, match="'twenty' is not a number"):
+        aoi_table(path)
+    (path / "sweep.csv").write_text(text.replace(",seed,", ",run,"))
+    with pytest.raises(AoiError, match="no column 'seed'"):
+        aoi_table(path)
+
+
 def test_a_predictive_sweep_of_another_density_is_refused(tmp_path):
     baseline = sweep_dir(tmp_path / "b", "baseline", {10: [1.0], 20: [2.0]})
     predictive = sweep_dir(tmp_path / "p", "predictive", {None: [1.0]}, vehicles=24)

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from hil.scenario import ScenarioError, load
+from hil.results import compute_status_metrics
 from hil.system import run_system
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
@@ -65,6 +66,21 @@ def test_every_platoon_runs_its_own_leader_and_followers(tmp_path):
     assert status["leader"] == 1 and (tmp_path / "status.png").exists()
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["collided_pairs"] == len({tuple(sorted(c["vehicles"])) for c in metrics["collisions"]})
+    # Status logs cut mid-line (a process killed with SIGKILL): the cut rows are dropped, the rest judged.
+    scenario = load(fleet())
+    for vehicle in (1, 2):
+        path = tmp_path / f"status-{vehicle}.csv"
+        text = path.read_bytes()
+        last = text.rfind(b"\r\n", 0, len(text) - 2) + 2  # where the last row starts
+        path.write_bytes(text[:last + 7])
+    cut = compute_status_metrics(scenario, tmp_path)
+    assert cut["followers"]["2"]["error_mean"] == pytest.approx(status["followers"]["2"]["error_mean"], rel=0.01)
+    three, before = cut["followers"]["3"], status["followers"]["3"]  # the leader's cut row was of follower 3
+    assert three["max_gap_shortfall_m"] == before["max_gap_shortfall_m"]  # its own log is whole
+    assert three["error_mean"] == pytest.approx(before["error_mean"], rel=0.01)
+    path.write_bytes(text.replace(b"\r\n5,2,", b"\r\n5,2,five-metres,", 1))
+    with pytest.raises(ValueError, match=r"status-2\.csv: line \d+: column 'd_m' is not a number"):
+        compute_status_metrics(scenario, tmp_path)
 
 
 def test_background_vehicles_carry_the_generators_traffic_beside_the_platoons(tmp_path):
@@ -85,9 +101,10 @@ def test_background_vehicles_carry_the_generators_traffic_beside_the_platoons(tm
     for v in (7, 8, 9):  # 2.5 s of 190 B every 100 ms, each granted by its MAC
         assert 20 <= (tmp_path / f"vehicle-{v}.csv").read_text().count(",tx,") <= 26
         assert not (tmp_path / f"status-{v}.csv").exists()
-    for background in (-1, 300):  # negative; more rows ahead of the first leaders than the 1500 m road holds
+    # negative; more rows ahead of the first leaders than the 1500 m road holds; no platoons to be beside
+    for change in ({"background": -1}, {"background": 300}, {"count": 0, "background": 2}):
         with pytest.raises(ScenarioError, match="fleet.background"):
-            load(fleet(fleet={"background": background}))
+            load(fleet(fleet=change))
 
 
 def test_a_run_without_figures_writes_every_table(tmp_path):
