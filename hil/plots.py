@@ -169,21 +169,17 @@ def plot_status(run_dir: Path, leader: int, followers, path: Path, title: str) -
     """Per follower, like the paper's Figs. "sdr" and "sumoRes": the leader's status recovery error
     |d_hat - d| + |v_hat - v| against time, with the ms at which the follower produced status and
     model calibration packets (they go on air when the MAC grants, within T2 = 20 ms), and its gap."""
-    from hil.results import read_columns, sent_kinds
+    from hil.results import read_columns, read_status, recovery, sent_kinds
 
-    leader_rows = read_columns(run_dir / f"status-{leader}.csv", ("k", "vehicle", "d_hat_m", "v_hat_mps"),
-                               ("d_hat_m", "v_hat_mps"))
+    leader_rows = read_status(run_dir / f"status-{leader}.csv")
     positions = (read_columns(run_dir / "trajectory.csv", ("k", "vehicle", "x_m", "y_m"), ("x_m", "y_m"))
                  if (run_dir / "trajectory.csv").exists() else None)
     fig, axes = plt.subplots(len(followers), 1, figsize=(8, 3.2 * len(followers)), squeeze=False)
     for ax, follower in zip(axes[:, 0], followers):
-        theirs = (leader_rows["vehicle"] == follower) & ~np.isnan(leader_rows["d_hat_m"])
         status_path = run_dir / f"status-{follower}.csv"
-        mine = read_columns(status_path, ("k", "d_m", "v_mps"), ("d_m", "v_mps"))
-        matched = np.isin(mine["k"], leader_rows["k"][theirs])
-        at = np.searchsorted(leader_rows["k"][theirs], mine["k"][matched])
-        err = (np.abs(leader_rows["d_hat_m"][theirs][at] - mine["d_m"][matched])
-               + np.abs(leader_rows["v_hat_mps"][theirs][at] - mine["v_mps"][matched]))
+        mine = read_status(status_path)
+        matched, d_hat, v_hat = recovery(leader_rows, mine, follower)
+        err = np.abs(d_hat - mine["d_m"][matched]) + np.abs(v_hat - mine["v_mps"][matched])
         ax.plot(mine["k"][matched] / 1000, err, lw=0.8, label="status recovery error at the leader")
         top = float(err.max()) if err.size else 1.0
         produced = sent_kinds(status_path)

@@ -923,9 +923,20 @@ def read_columns(path: Path, names: tuple[str, ...], floats: tuple[str, ...] = (
     return {name: table[name].copy() for name in names}  # the reader's arrays are reused by its next call
 
 
-def _read_status(path: Path) -> dict:
+def read_status(path: Path) -> dict:
     """A status-<id>.csv's columns (node.stack.status_text): k and vehicle, the statuses (NaN where empty)."""
     return read_columns(path, _STATUS_COLUMNS, floats=_STATUS_COLUMNS[2:])
+
+
+def recovery(leader_rows: dict, follower_rows: dict, follower: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(which of the follower's rows the leader holds an estimate for, the leader's d_hat and v_hat at
+    those ms): the leader's rows of this follower (one per ms, in order) matched by ms to the
+    follower's own (read_status columns of both logs)."""
+    theirs = (leader_rows["vehicle"] == follower) & ~np.isnan(leader_rows["d_hat_m"])
+    their_k = leader_rows["k"][theirs]
+    matched = np.isin(follower_rows["k"], their_k)
+    at = np.searchsorted(their_k, follower_rows["k"][matched])
+    return matched, leader_rows["d_hat_m"][theirs][at], leader_rows["v_hat_mps"][theirs][at]
 
 
 def sent_kinds(path: Path) -> dict[str, np.ndarray]:
@@ -995,23 +1006,17 @@ def _platoon_status(scenario, run_dir: Path, platoon) -> tuple[dict | None, np.n
     leader_path = run_dir / f"status-{leader}.csv"
     if not leader_path.exists():
         return None, np.zeros(0), {}
-    seen_all = _read_status(leader_path)
-    by_vehicle = {f: (seen_all["vehicle"] == f) for f in platoon[1:]}
-    seconds = int(by_vehicle[platoon[1]].sum()) / 1000 if len(platoon) > 1 else 0
+    seen_all = read_status(leader_path)
+    seconds = int(np.sum(seen_all["vehicle"] == platoon[1])) / 1000 if len(platoon) > 1 else 0
     leader_channel = _channel_use(run_dir, leader, seconds)
     followers, errors = {}, []
     for follower in platoon[1:]:
         path = run_dir / f"status-{follower}.csv"
         if not path.exists():
             continue
-        mine = _read_status(path)
-        # The leader's estimates of this follower (one row per ms, in order), matched by ms to its own rows.
-        theirs = by_vehicle[follower] & ~np.isnan(seen_all["d_hat_m"])
-        their_k = seen_all["k"][theirs]
-        matched = np.isin(mine["k"], their_k)
-        at = np.searchsorted(their_k, mine["k"][matched])
+        mine = read_status(path)
+        matched, d_hat, v_hat = recovery(seen_all, mine, follower)
         d, v = mine["d_m"][matched], mine["v_mps"][matched]
-        d_hat, v_hat = seen_all["d_hat_m"][theirs][at], seen_all["v_hat_mps"][theirs][at]
         error = np.abs(d_hat - d) + np.abs(v_hat - v)
         errors.append(error)
         aligned = np.sum((mine["d_hat_m"][matched] == d_hat) & (mine["v_hat_mps"][matched] == v_hat))
