@@ -237,7 +237,7 @@ class SystemLevel:
                     due = self.batch[self.wake[self.batch] == k + 1] if self.batch.size else self.batch
                     self._build_all(k + 1, following, np.concatenate([np.array(self.single, np.int64), due]))
                 deliver_k = k + 1 if k < last else k
-                deliveries = outcome.deliveries() if self.hear_together else None
+                deliveries = outcome.deliveries() if self.hear_together and self.single else None
                 for i in self.single:
                     stack = self.stacks[i]
                     if self.hear_together:  # heard with the others below; its frames now, as hear() would
