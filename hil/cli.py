@@ -408,6 +408,9 @@ def main(argv: list[str] | None = None) -> int:
     from hil.aoi import add_aoi_parser
 
     add_aoi_parser(sub)
+    from hil.smart import add_smart_parser
+
+    add_smart_parser(sub)
     _process_parser(sub)
     args = parser.parse_args(argv)
     return args.func(args)

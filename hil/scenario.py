@@ -18,6 +18,7 @@ from pathlib import Path
 
 from node.mac import MacConfig
 from node.predictive import PredictiveConfig
+from node.smart import SmartConfig
 from node.traffic import TrafficConfig
 
 # A spinning wait (run.wait) polls for up to this long before it blocks: longer than a lockstep
@@ -355,14 +356,15 @@ class AppSection:
     """The platoon application (node/app.py): off, the paper's parallel communications, or the
     status-unaware baseline; the leader is the destination, every other vehicle of its platoon a source."""
 
-    mode: str = "none"  # none, predictive, baseline
+    mode: str = "none"  # none, predictive, smart (predictive, SMART's policies deciding: [smart]), baseline
     leader: int = -1  # -1: the first vehicle of the first platoon
     platoons: str = "first"  # first: the platoon `leader` leads; all: every [[platoons]] entry of 2+ vehicles runs it
     baseline_interval_ms: int = 10
     control_every_ms: int = 10  # the leader's CACC period (paper: 10 ms)
 
     def _validate(self, at: str) -> None:
-        _require(self.mode in ("none", "predictive", "baseline"), f"{at}.mode", "must be 'none', 'predictive' or 'baseline'")
+        _require(self.mode in ("none", "predictive", "smart", "baseline"), f"{at}.mode",
+                 "must be 'none', 'predictive', 'smart' or 'baseline'")
         _require(self.platoons in ("first", "all"), f"{at}.platoons", "must be 'first' or 'all'")
         _require(self.platoons == "first" or self.leader == -1, f"{at}.leader",
                  "with platoons = 'all' every platoon's first vehicle leads it: leave leader unset")
@@ -423,6 +425,7 @@ class Scenario:
     mac: MacConfig = field(default_factory=MacConfig)
     highway: HighwayConfig = field(default_factory=HighwayConfig)
     fleet: FleetConfig = field(default_factory=FleetConfig)
+    smart: SmartConfig = field(default_factory=SmartConfig)
 
     def _validate(self, at: str) -> None:
         _require(bool(_NAME.fullmatch(self.name)) and len(self.name) <= MAX_NAME_CHARS, "name",
@@ -463,6 +466,8 @@ class Scenario:
                          "SUMO drives a route file's vehicle: it takes no commands")
         if self.app.mode != "none":
             _require(world.kind == "sumo", "app.mode", "the platoon application needs world.kind = 'sumo'")
+            if self.app.mode == "smart":
+                self._validate_policies()
             platoons = self.app_platoons()
             _require(bool(platoons), "app.leader", f"vehicle {self.app.leader} leads no platoon")
             for platoon in platoons:
@@ -485,6 +490,19 @@ class Scenario:
                          f"beyond the {world.length_m:g} m road")
                 _require(tail >= 0, f"{at_p}.leader_start_m",
                          f"too small: the platoon's last vehicle would start {-tail:.1f} m before the road begins")
+
+    def _validate_policies(self) -> None:
+        """app.mode = "smart" needs a trained policy for every m of the grid (node.smart.policy)."""
+        from node.smart.policy import policy_file
+
+        smart = self.smart
+        _require(bool(smart.policy_dir), "smart.policy_dir",
+                 "app.mode = 'smart' needs the directory of the trained policies (a scenario file's default is "
+                 "<file stem>.smart next to it)")
+        missing = [m for m in smart.grid if not policy_file(Path(smart.policy_dir), m).exists()]
+        _require(not missing, "smart.policy_dir",
+                 f"no SMART policy for m = {', '.join(f'{m:g}' for m in missing)} in {smart.policy_dir} "
+                 "(`hil smart train SCENARIO` trains them)")
 
     def _validate_trace(self) -> None:
         """A trace moves every vehicle itself: no platoons, controllers or application, and a file that
@@ -687,7 +705,7 @@ class Scenario:
         return AppConfig(mode=self.app.mode, leader=platoon[0], platoon=platoon, predictive=self.predictive,
                          baseline_interval_ms=self.app.baseline_interval_ms, control_every_ms=self.app.control_every_ms,
                          cacc=Cacc(self.control.desired_gap_m, self.world.accel_limits_mps2),
-                         accel_limits_mps2=self.world.accel_limits_mps2)
+                         accel_limits_mps2=self.world.accel_limits_mps2, smart=self.smart)
 
     def _controller(self, vehicle: VehicleConfig):
         if vehicle.controller == "none":
@@ -838,6 +856,11 @@ def load(source: str | Path | dict, overrides: list[str] = ()) -> Scenario:
             for name in ("net_file", "route_file", "sumocfg_file", "trace_file"):
                 if isinstance(world.get(name), str) and world[name] and not Path(world[name]).is_absolute():
                     world[name] = str(path.parent / world[name])
+        smart = document.setdefault("smart", {})
+        if isinstance(smart, dict):  # SMART's policies: <file stem>.smart/ beside the scenario, or named relative to it
+            where = smart.get("policy_dir") or path.with_suffix(".smart").name
+            if isinstance(where, str) and not Path(where).is_absolute():
+                smart["policy_dir"] = str(path.parent / where)
     for text in overrides:
         _set_path(document, *parse_override(text))
     fleet = document.get("fleet")

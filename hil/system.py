@@ -159,6 +159,9 @@ class SystemLevel:
         self._has_mac = np.zeros(len(self.ids), bool)
         self._has_mac[self.hearing_mac] = True
         self._everyone_has_mac = self.hearing_mac.size == len(self.ids)
+        # SMART's supervision nodes (node.smart): heard together, they are told their CRC failures here
+        self._supervising = {i for i in self.single if self.stacks[i].app is not None
+                             and self.stacks[i].app.supervisor is not None} if batched else set()
         self._cbr_threshold_mw = np.array([self.stacks[i].mac.cbr_threshold_mw for i in self.hearing_mac])
         self._velocities = np.array([v.velocity_mps for v in scenario.vehicles], float)
         self.completed = 0
@@ -252,6 +255,10 @@ class SystemLevel:
                         commands[self.ids[i]] = stack.command(following)
                 if self.hear_together:
                     self._hear_batch(k, outcome, sent)
+                    if self._supervising:
+                        for i in outcome.receivers[outcome.rx[~outcome.crc_ok]].tolist():
+                            if i in self._supervising:
+                                self.stacks[i].app.on_crc_failure(k)
                 if self.batch.size and world is not None and k + 1 < last and (k + 1) % period == 0:
                     commands.update({self.ids[i]: self.stacks[i].command(following) for i in self.batch})
                 state = following

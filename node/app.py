@@ -17,10 +17,18 @@
   paper says the follower can tell, not what it does then). An anchor never reported on air (dropped
   as stale) counts as lost once an ACCEL computed STALE_FRAME_MS + 2 ms after it echoes an older one.
 
+- SMART (mode "smart", paper Sec. 3 and Algorithm 1, node.smart): as predictive, but a follower's
+  check sends when its policy for the current auxiliary cost m says so (node.smart.PolicyBank.at(m));
+  the leader is its platoon's supervision node (node.smart.Supervisor): every ms it feeds it its
+  followers' recovered gap errors, every PSSCH CRC failure it hears (`on_crc_failure`) and every
+  periodic correction that has not arrived CORRECTION_GRACE_MS after its ms; every eval interval it
+  adapts m, and m goes out with every batch of ACCEL frames (an AUX_COST frame), so a follower takes it
+  within one control period of a change, or the next after a loss.
+
 Frames: one transport block carries any number of frames, each `kind (uint8), length (uint16), body`:
-PREDICTIVE (a node.predictive.messages packet) or ACCEL (follower id uint16, acceleration float64,
+PREDICTIVE (a node.predictive.messages packet), ACCEL (follower id uint16, acceleration float64,
 the last status timestamp received from it uint32, 0xFFFFFFFF if none, the ms the leader computed it
-uint32). A follower takes frames only from its own leader (the transport block's sender field: an
+uint32) or AUX_COST (SMART's m, float64, for every follower of the sending leader). A follower takes frames only from its own leader (the transport block's sender field: an
 integrity check against other platoons and stray senders, not authentication), and only accelerations
 within its limits; `decode_accel` rejects a malformed body with a ValueError naming the field. A pure
 functional core: no sockets; `step` once per ms, `on_sent` for what went on air, then `on_frame` for
@@ -38,10 +46,13 @@ from node.control import Cacc
 from node.outbox import STALE_FRAME_MS
 from node.predictive import Destination, PredictiveConfig, Source, StatusPacket, decode, encode
 from node.predictive.messages import CORRECTION, STATUS, ConfirmationPacket, CorrectionPacket
+from node.smart import PolicyBank, SmartConfig, Supervisor
 
-PREDICTIVE, ACCEL = 1, 2
+PREDICTIVE, ACCEL, AUX_COST = 1, 2, 3
 _FRAME = struct.Struct("<BH")
 _ACCEL = struct.Struct("<HdII")
+_AUX_COST = struct.Struct("<d")
+CORRECTION_GRACE_MS = STALE_FRAME_MS + 2  # by then a periodic correction has arrived, or it never will
 NO_TIMESTAMP = 0xFFFFFFFF
 _KIND_NAMES = {1: "status", 2: "calibration", 3: "confirmation", 4: "correction"}  # by message type byte
 
@@ -50,7 +61,7 @@ _KIND_NAMES = {1: "status", 2: "calibration", 3: "confirmation", 4: "correction"
 class AppConfig:
     """One vehicle's part in the platoon experiment."""
 
-    mode: str  # "predictive" or "baseline" (status-unaware, fixed interval)
+    mode: str  # "predictive", "smart" (predictive, the send decision SMART's policy) or "baseline" (status-unaware)
     leader: int
     platoon: tuple[int, ...]  # leader first, then the followers in order
     predictive: PredictiveConfig = field(default_factory=PredictiveConfig)
@@ -58,10 +69,11 @@ class AppConfig:
     control_every_ms: int = 10
     cacc: Cacc | None = None
     accel_limits_mps2: tuple[float, float] = (-2.94, 4.0)  # a follower obeys no command outside them
+    smart: SmartConfig = field(default_factory=SmartConfig)  # mode "smart": policies, Algorithm 1
 
     def __post_init__(self) -> None:
-        if self.mode not in ("predictive", "baseline"):
-            raise ValueError(f"mode: must be 'predictive' or 'baseline', got {self.mode!r}")
+        if self.mode not in ("predictive", "smart", "baseline"):
+            raise ValueError(f"mode: must be 'predictive', 'smart' or 'baseline', got {self.mode!r}")
         if not 1 <= self.baseline_interval_ms <= 1000:
             raise ValueError("baseline_interval_ms: must be in 1..1000")
         if not 1 <= self.control_every_ms <= 1000:
@@ -95,6 +107,16 @@ def decode_accel(body: bytes) -> tuple[int, float, int, int]:
     return follower, accel, echo, made
 
 
+def decode_aux_cost(body: bytes) -> float:
+    """SMART's auxiliary cost m of an AUX_COST body; ValueError naming the field if it is malformed."""
+    if len(body) != _AUX_COST.size:
+        raise ValueError(f"auxiliary-cost frame: field 'length' is {len(body)} bytes, it has {_AUX_COST.size}")
+    (m,) = _AUX_COST.unpack(body)
+    if not (math.isfinite(m) and m >= 0):
+        raise ValueError(f"auxiliary-cost frame: field 'm' is not a finite number >= 0 ({m!r})")
+    return m
+
+
 def split_frames(data: bytes) -> list[tuple[int, bytes]]:
     """The (kind, body) frames of a transport block's application part; ValueError if malformed."""
     frames, i = [], 0
@@ -102,7 +124,7 @@ def split_frames(data: bytes) -> list[tuple[int, bytes]]:
         kind, length = _FRAME.unpack_from(data, i)
         if kind == 0:  # zero padding up to the TBS
             break
-        if kind not in (PREDICTIVE, ACCEL) or i + _FRAME.size + length > len(data):
+        if kind not in (PREDICTIVE, ACCEL, AUX_COST) or i + _FRAME.size + length > len(data):
             raise ValueError(f"frame at byte {i}: field 'kind' {kind} or 'length' {length} is invalid")
         frames.append((kind, data[i + _FRAME.size:i + _FRAME.size + length]))
         i += _FRAME.size + length
@@ -122,11 +144,20 @@ class VehicleApp:
         self.sent = {"status": 0, "calibration": 0, "correction": 0, "confirmation": 0, "accel": 0}
         self.rejected = {"accel_not_from_leader": 0, "accel_out_of_limits": 0}
         self.lost_statuses = 0  # anchors the leader's echo showed lost (each repaired by a correction)
+        smart = config.mode == "smart"
+        self.supervisor = self.policies = self._decide = None
+        self.m = config.smart.start_m if smart else None  # SMART's auxiliary cost: the leader's, as last heard
         if self.is_leader:
             self.destination = Destination(config.predictive)
             self.last_timestamp = {f: NO_TIMESTAMP for f in config.platoon[1:]}
+            if smart:
+                self.supervisor = Supervisor(config.smart)
+                self._last_correction = {f: -1 for f in config.platoon[1:]}
         else:
             self.source = Source(config.predictive, vehicle_id, seed)
+            if smart:
+                self.policies = PolicyBank.load(config.smart.policy_dir, config.smart.grid)
+                self._decide = self.policies.at(self.m).decide
             self._baseline_rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(vehicle_id, 41)))
         self._true = None
         self._gap_m: float | None = None  # the last finite gap (held while there is no vehicle ahead)
@@ -141,9 +172,33 @@ class VehicleApp:
             return self._source_step(k, state, me)
         out = [frame(PREDICTIVE, p) for p in self.destination.step(k)]
         self.sent["confirmation"] += len(out)
+        if self.supervisor is not None:
+            self._supervise(k)
         if k % self.config.control_every_ms == 0 and self.config.cacc is not None:
             out += self._control(k, state, me)
+            if self.supervisor is not None:
+                out.append(frame(AUX_COST, _AUX_COST.pack(self.m)))
         return out
+
+    def _supervise(self, k: int) -> None:
+        """The supervision node's ms k (Algorithm 1): gap errors, overdue corrections, the interval's end."""
+        supervisor, desired = self.supervisor, self.config.cacc.desired_gap_m
+        for follower in self.config.platoon[1:]:
+            estimate = self.destination.estimate(follower, k)
+            if estimate is not None:
+                supervisor.gap_error(estimate[0] - desired)
+        cfg = self.config.predictive
+        due = k - CORRECTION_GRACE_MS
+        if cfg.corrections and due > 0 and due % cfg.t_correction_ms == 0:
+            supervisor.collision(sum(1 for last in self._last_correction.values() if last < due))
+        if supervisor.due(k):
+            self.m = supervisor.end_interval(k)
+
+    def on_crc_failure(self, k: int) -> None:
+        """A PSSCH CRC failure heard in ms k (an SCI decoded, its data not): a collision the supervision
+        node can see (node.smart.supervision)."""
+        if self.supervisor is not None:
+            self.supervisor.collision()
 
     def _source_step(self, k: int, state, me: int) -> list[bytes]:
         """The follower's status of ms k to its source (or the baseline's timer). A gap that is not a
@@ -157,8 +212,8 @@ class VehicleApp:
             return []
         status = (self._gap_m, float(state.speed_mps[me]), float(state.accel_mps2[me]))
         self._true = status
-        if self.config.mode == "predictive":
-            packets = self.source.step(k, status)
+        if self.config.mode != "baseline":
+            packets = self.source.step(k, status, self._decide)
         else:
             packets = []
             if k % self.config.baseline_interval_ms == 0:
@@ -208,6 +263,8 @@ class VehicleApp:
                     or sender != vehicle):
                 return  # another destination's confirmation, another platoon's or a relayed status
             self.destination.on_packet(k, body)  # raises ValueError before anything is recorded
+            if self.supervisor is not None and isinstance(packet, CorrectionPacket):
+                self._last_correction[vehicle] = max(self._last_correction[vehicle], packet.timestamp_ms)
             if isinstance(packet, (StatusPacket, CorrectionPacket)):
                 last = self.last_timestamp[vehicle]
                 if last == NO_TIMESTAMP or packet.timestamp_ms > last:
@@ -220,8 +277,13 @@ class VehicleApp:
                                  f"not its leader {self.config.leader}: ignored")
             return
         if kind == PREDICTIVE:
-            if self.config.mode == "predictive":
+            if self.config.mode != "baseline":
                 self.source.on_packet(k, body)
+            return
+        if kind == AUX_COST:
+            if self.policies is not None:
+                self.m = decode_aux_cost(body)
+                self._decide = self.policies.at(self.m).decide
             return
         follower, accel, echo, made = decode_accel(body)
         if follower != self.vehicle_id:
@@ -240,7 +302,7 @@ class VehicleApp:
         """The leader's ACCEL of ms `made` echoes `echo`: repair the anchor if the leader should have it."""
         anchor = self._anchor
         cfg = self.config.predictive
-        if anchor is None or self.config.mode != "predictive" or not cfg.repair_lost_status:
+        if anchor is None or self.config.mode == "baseline" or not cfg.repair_lost_status:
             return
         t, _, on_air = anchor
         if echo != NO_TIMESTAMP and echo >= t:
@@ -265,5 +327,5 @@ class VehicleApp:
         if self._true is None:
             return []
         d, v, a = self._true
-        e = self.source.estimate(k) if self.config.mode == "predictive" else None
+        e = self.source.estimate(k) if self.config.mode != "baseline" else None
         return [(k, self.vehicle_id, d, v, a, *(("", "") if e is None else (e[0], e[1])), ";".join(self.kinds_sent))]

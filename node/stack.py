@@ -195,11 +195,16 @@ class VehicleStack:
                    "rejected": app.rejected, "lost_statuses": app.lost_statuses,
                    "first_command_ms": app.first_command_ms,
                    "mac": dataclasses.asdict(self.mac.stats), "ms_completed": completed}
-        if not app.is_leader and app.config.mode == "predictive":
+        if not app.is_leader and app.config.mode != "baseline":
             summary["source"] = {"calibrations_confirmed": app.source.confirmed, "switches": app.source.switches,
                                  "repairs": app.source.repairs}
         elif app.is_leader:
             summary["destination"] = dict(app.destination.received)
+        if app.supervisor is not None:  # SMART's supervision node: Algorithm 1's intervals
+            summary["supervision"] = [{"ms": k, "cost_m": cost, "collisions": n, "m": m}
+                                      for k, cost, n, m in app.supervisor.history]
+        elif app.m is not None:
+            summary["smart_m"] = app.m  # the auxiliary cost the follower last heard
         return summary
 
     def hear(self, subframe: int, reception, deliver_k: int | None = None) -> list[dict]:
@@ -221,6 +226,8 @@ class VehicleStack:
         for d in reception.decoded:
             rsrp_text = rsrp_texts([rsrp_to_dbm(d.pssch_rsrp)])[0]
             if d.transport_block is None:
+                if self.app is not None:
+                    self.app.on_crc_failure(subframe)
                 rows.append(dict(subframe=subframe, event="pssch_crc_fail", peer="", seq="", subchannel=d.subchannel,
                                  created_subframe="", rsrp_dbm=rsrp_text))
                 continue

@@ -8,7 +8,8 @@ Every 1 ms slot k, `step(k, true_status)`:
   3. predicts the estimate the destination holds (eq. s-hat(t), through the shared `Track`);
   4. every T_correction sends a correction packet (model + observed status) and re-anchors on it;
      otherwise every check_every_ms runs the threshold test of eq. "Transmit", l1 norm over [d, v]:
-     |d - d-hat| + |v - v-hat| > delta sends the observed status and re-anchors on it;
+     |d - d-hat| + |v - v-hat| > delta sends the observed status and re-anchors on it (in SMART the
+     policy's decision on (observed, estimate) replaces the test: `step(..., decide)`, node.smart);
   5. every T_model estimates a new model by LMS over the last lms_window samples (eq. "lms") and sends
      it with its timestamp and the current status (model calibration).
 `on_packet(k, data)` takes the confirmations (other packets on the shared medium are ignored).
@@ -72,6 +73,7 @@ class Source:
         self._track = Track()
         self._pending: list | None = None  # [calibration ms, model, confirmed]
         self._repair = False  # a correction is owed: the destination lost our last status or correction
+        self._correct = False  # this ms sends a correction (observe decides, emit sends)
         self._k: int | None = None
         self.observed: Status | None = None  # the noisy status sampled this ms
         self.sent = {"status": 0, "calibration": 0, "correction": 0}
@@ -84,9 +86,24 @@ class Source:
         """The model in force at the current ms."""
         return self._track.model
 
-    def step(self, k: int, true_status) -> list[bytes]:
+    def step(self, k: int, true_status, decide=None) -> list[bytes]:
         """The packets to send in ms k (status, correction, calibration; usually none) for the true status
-        [d (m), v (m/s), a (m/s^2)] of ms k."""
+        [d (m), v (m/s), a (m/s^2)] of ms k. decide(observed, estimate) -> bool makes the send decision of
+        a check slot (None: the threshold test of eq. "Transmit"; SMART passes its policy, node.smart)."""
+        check = self.observe(k, true_status)
+        if check is None:
+            return self.emit(False)
+        observed, estimate = check
+        return self.emit(estimate is None or (decide or self.exceeds_threshold)(observed, estimate))
+
+    def exceeds_threshold(self, observed: Status, estimate: Status) -> bool:
+        """Eq. "Transmit": the l1 error over [d, v] above delta."""
+        return abs(observed[0] - estimate[0]) + abs(observed[1] - estimate[1]) > self.config.threshold
+
+    def observe(self, k: int, true_status) -> tuple[Status, Status | None] | None:
+        """Steps 1-3 of ms k (sample, switch, predict) and whether a send decision is due: (observed status,
+        the estimate both ends hold) in a check slot (estimate None before the first anchor: the slot
+        must send), None otherwise. `emit` must follow, once, before the next observe."""
         if self._k is not None and k != self._k + 1:
             raise ValueError(f"Source.step: ms {k} does not follow ms {self._k} (one step per 1 ms slot)")
         d, v, a = true_status
@@ -101,7 +118,7 @@ class Source:
         self.observed = observed
         self._samples.append(observed)
         self._k = k
-        cfg, track, vehicle = self.config, self._track, self.vehicle_id
+        cfg, track = self.config, self._track
 
         pending = self._pending
         unconfirmed = False
@@ -114,21 +131,27 @@ class Source:
                 unconfirmed = cfg.correct_unconfirmed
             self._pending = None
         track.advance(k)
-
-        packets = []
         repair, self._repair = self._repair, False
         self.repairs += repair
-        if (cfg.corrections and (k % cfg.t_correction_ms == 0 or unconfirmed)) or repair:
+        self._correct = (cfg.corrections and (k % cfg.t_correction_ms == 0 or unconfirmed)) or repair
+        if not self._correct and (track.status is None or k % cfg.check_every_ms == 0):
+            return observed, track.status
+        return None
+
+    def emit(self, send: bool) -> list[bytes]:
+        """Steps 4-5 of the ms `observe` began: a correction if one is due, else the status if `send`
+        (the check's decision), then a calibration every T_model."""
+        k, observed, cfg, track, vehicle = self._k, self.observed, self.config, self._track, self.vehicle_id
+        packets = []
+        if self._correct:
             model = track.model
             track.anchor(k, observed, model)
             packets.append(encode(CorrectionPacket(vehicle, k, model, observed)))
             self.sent["correction"] += 1
-        elif track.status is None or k % cfg.check_every_ms == 0:
-            estimate = track.status
-            if estimate is None or abs(observed[0] - estimate[0]) + abs(observed[1] - estimate[1]) > cfg.threshold:
-                track.anchor(k, observed)
-                packets.append(encode(StatusPacket(vehicle, k, observed)))
-                self.sent["status"] += 1
+        elif send:
+            track.anchor(k, observed)
+            packets.append(encode(StatusPacket(vehicle, k, observed)))
+            self.sent["status"] += 1
 
         if (k % cfg.t_model_ms == 0 and self._pending is None
                 and len(self._samples) == cfg.lms_window + 1):
