@@ -39,7 +39,10 @@ class SingleSourceEnv(gym.Env):
                  episode_checks: int = 500, loss: float = 0.0, reward_scale: float = REWARD_SCALE):
         self.config = config or PredictiveConfig()
         self.traces = [np.asarray(t, np.float64) for t in traces]
-        span = episode_checks * self.config.check_every_ms + 1
+        check = self.config.check_every_ms
+        # The ms an episode may take: its decisions, the check slots corrections take, the last step's ms.
+        n_ms = (episode_checks + 1) * check
+        span = n_ms + (n_ms // self.config.t_correction_ms + 1) * check + 1
         if not self.traces or any(t.ndim != 2 or t.shape[1] != 3 or not np.all(np.isfinite(t)) for t in self.traces):
             raise ValueError("traces: need one or more finite (ms, 3) arrays of true statuses (d, v, a)")
         if all(len(t) < span for t in self.traces):

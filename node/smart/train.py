@@ -40,13 +40,20 @@ def train_policy(traces, m: float, smart: SmartConfig, predictive: PredictiveCon
                  policy_kwargs={"net_arch": list(smart.hidden)}, verbose=0)
     started = time.monotonic()
     model.learn(total_timesteps=steps)
-    layers = [module for module in model.actor.mu if isinstance(module, torch.nn.Linear)]
-    weights = [(layer.weight.detach().double().numpy().copy(), layer.bias.detach().double().numpy().copy())
-               for layer in layers]
     meta = {"m": m, "steps": steps, "seed": seed, "loss": loss, "hidden": list(smart.hidden),
             "learning_rate": smart.learning_rate, "gamma": smart.gamma, "action_noise": smart.action_noise,
             "episode_checks": smart.episode_checks, "training_s": round(time.monotonic() - started, 1),
             "library": "stable-baselines3 DDPG"}
+    return policy_of(model, m, meta)
+
+
+def policy_of(model, m: float, meta: dict | None = None) -> Policy:
+    """A stable-baselines3 DDPG model's actor (Linear/ReLU layers, tanh out) as a Policy."""
+    import torch
+
+    layers = [module for module in model.actor.mu if isinstance(module, torch.nn.Linear)]
+    weights = [(layer.weight.detach().double().numpy().copy(), layer.bias.detach().double().numpy().copy())
+               for layer in layers]
     return Policy(weights, m, meta)
 
 
