@@ -28,9 +28,9 @@
 Frames: one transport block carries any number of frames, each `kind (uint8), length (uint16), body`:
 PREDICTIVE (a node.predictive.messages packet), ACCEL (follower id uint16, acceleration float64,
 the last status timestamp received from it uint32, 0xFFFFFFFF if none, the ms the leader computed it
-uint32) or AUX_COST (SMART's m, float64, for every follower of the sending leader). A follower takes frames only from its own leader (the transport block's sender field: an
-integrity check against other platoons and stray senders, not authentication), and only accelerations
-within its limits; `decode_accel` rejects a malformed body with a ValueError naming the field. A pure
+uint32) or AUX_COST (SMART's m, float64, for every follower of the sending leader). A follower takes
+frames only from its own leader (the transport block's sender field: an integrity check against
+other platoons and stray senders, not authentication), and only accelerations within its limits; `decode_accel` rejects a malformed body with a ValueError naming the field. A pure
 functional core: no sockets; `step` once per ms, `on_sent` for what went on air, then `on_frame` for
 what was decoded, then `log_rows`.
 """
