@@ -371,6 +371,23 @@ class AppSection:
 
 
 @dataclass(frozen=True)
+class FormationSection:
+    """The UAV formation application (node/formation.py, paper §5) that [app] runs in the kinematic world:
+    each follower's desired offset from the leader per axis and the leader's PD formation law
+    (node.formation.FormationControl: its docstring says why these gains are stable)."""
+
+    offsets_m: tuple[tuple[float, ...], ...] = ()  # one [dx, dy, dz] per follower, in formation order; (): the initial ones
+    position_gain: float = 4.0  # k_p (1/s^2)
+    velocity_gain: float = 4.0  # k_d (1/s)
+
+    def _validate(self, at: str) -> None:
+        for i, offset in enumerate(self.offsets_m):
+            _require(len(offset) == 3, f"{at}.offsets_m[{i}]", f"must be 3 numbers [dx, dy, dz] (m), got {len(offset)}")
+        _require(self.position_gain > 0, f"{at}.position_gain", "must be > 0 (the PD law is stable for positive gains)")
+        _require(self.velocity_gain > 0, f"{at}.velocity_gain", "must be > 0 (the PD law is stable for positive gains)")
+
+
+@dataclass(frozen=True)
 class VehicleConfig:
     """One vehicle: where it is, how it moves (until a SUMO bridge drives it), its radio impairments."""
 
@@ -423,6 +440,7 @@ class Scenario:
     mac: MacConfig = field(default_factory=MacConfig)
     highway: HighwayConfig = field(default_factory=HighwayConfig)
     fleet: FleetConfig = field(default_factory=FleetConfig)
+    formation: FormationSection = field(default_factory=FormationSection)
 
     def _validate(self, at: str) -> None:
         _require(bool(_NAME.fullmatch(self.name)) and len(self.name) <= MAX_NAME_CHARS, "name",
@@ -462,7 +480,8 @@ class Scenario:
                 _require(v.controller == "none", f"vehicles[{i}].controller",
                          "SUMO drives a route file's vehicle: it takes no commands")
         if self.app.mode != "none":
-            _require(world.kind == "sumo", "app.mode", "the platoon application needs world.kind = 'sumo'")
+            _require(world.kind in ("sumo", "kinematics"), "app.mode",
+                     "the platoon application needs world.kind = 'sumo' (the UAV formation's: 'kinematics')")
             platoons = self.app_platoons()
             _require(bool(platoons), "app.leader", f"vehicle {self.app.leader} leads no platoon")
             for platoon in platoons:
@@ -472,6 +491,8 @@ class Scenario:
             for i, v in enumerate(self.vehicles):
                 _require(v.id not in in_app or v.controller == "none", f"vehicles[{i}].controller",
                          "a platoon vehicle of the application takes the leader's commands: must be 'none'")
+        if world.kind == "kinematics" and self.app.mode != "none":
+            self._validate_formation()
         if world.kind == "sumo":
             for i, p in enumerate(self.platoons):
                 at_p = f"platoons[{i}]"
@@ -485,6 +506,17 @@ class Scenario:
                          f"beyond the {world.length_m:g} m road")
                 _require(tail >= 0, f"{at_p}.leader_start_m",
                          f"too small: the platoon's last vehicle would start {-tail:.1f} m before the road begins")
+
+    def _validate_formation(self) -> None:
+        """The UAV formation (node.formation): one formation (app.platoons = "first"), an offset per
+        follower if offsets are given, symmetric limits; the core's own checks name their key."""
+        _require(self.app.platoons == "first", "app.platoons",
+                 "the UAV formation runs one formation (the one app.leader leads): must be 'first'")
+        followers = len(self.app_platoons()[0]) - 1
+        offsets = self.formation.offsets_m
+        _require(not offsets or len(offsets) == followers, "formation.offsets_m",
+                 f"needs one [dx, dy, dz] per follower ({followers}), got {len(offsets)}")
+        self._formation_config(self.app_platoons()[0])  # the core's checks, as a ScenarioError naming the key
 
     def _validate_trace(self) -> None:
         """A trace moves every vehicle itself: no platoons, controllers or application, and a file that
@@ -681,6 +713,8 @@ class Scenario:
         platoon = next((p for p in platoons if vehicle.id in p), None)
         if platoon is None:
             return None
+        if self.world.kind == "kinematics":
+            return self._formation_config(platoon)
         from node.app import AppConfig
         from node.control import Cacc
 
@@ -688,6 +722,26 @@ class Scenario:
                          baseline_interval_ms=self.app.baseline_interval_ms, control_every_ms=self.app.control_every_ms,
                          cacc=Cacc(self.control.desired_gap_m, self.world.accel_limits_mps2),
                          accel_limits_mps2=self.world.accel_limits_mps2)
+
+    def _formation_config(self, formation: tuple[int, ...]):
+        """node.formation.FormationConfig of the formation (offsets default to the initial ones)."""
+        from node.formation import FormationConfig, FormationControl
+
+        start = {v.id: v.position_m for v in self.vehicles}
+        offsets = self.formation.offsets_m or tuple(
+            tuple(float(a - b) for a, b in zip(start[f], start[formation[0]])) for f in formation[1:])
+        f = self.formation
+        try:
+            return FormationConfig(mode=self.app.mode, leader=formation[0], formation=formation, offsets_m=offsets,
+                                   predictive=self.predictive, baseline_interval_ms=self.app.baseline_interval_ms,
+                                   control_every_ms=self.app.control_every_ms,
+                                   control=FormationControl(f.position_gain, f.velocity_gain,
+                                                            self.world.accel_limits_mps2))
+        except ValueError as error:  # "field: message" of the core: the scenario's key for it
+            key = str(error).partition(":")[0]
+            where = {"accel_limits_mps2": "world.", "predictive.repair_lost_status": "", "position_gain": "formation.",
+                     "velocity_gain": "formation.", "offsets_m": "formation."}
+            raise ScenarioError(f"{where.get(key, 'app.')}{error}") from None
 
     def _controller(self, vehicle: VehicleConfig):
         if vehicle.controller == "none":

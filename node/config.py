@@ -5,6 +5,7 @@ from dataclasses import dataclass, field
 
 from node.app import AppConfig
 from node.control import GapKeeping
+from node.formation import FormationConfig
 from node.mac import MacConfig
 from node.traffic import TrafficConfig
 from radio.sidelink.pool import SubchannelConfig
@@ -26,5 +27,5 @@ class NodeConfig:
     controller: GapKeeping | None = None  # None: this vehicle commands nothing (or there is no bridge)
     world_kind: str = "none"  # what moves the vehicle: none, sumo (lane-bound), kinematics (free 3-D)
     control_period_ms: int = 10  # the bridge takes a command on steps k % period == 0
-    app: AppConfig | None = None  # the platoon application (needs a world); None: the traffic generator
+    app: AppConfig | FormationConfig | None = None  # the platoon (SUMO) or UAV formation (kinematics) application; None: the traffic generator
     mac: MacConfig = field(default_factory=MacConfig)  # used when the application or traffic.scheduler needs a MAC

@@ -3,7 +3,8 @@ one vehicle"): what it puts on air in ms k and what it makes of what it heard. N
 
 The IQ vehicle (node.process.VehicleRadio) turns `next_transmission`'s SidelinkTransmission into
 samples and its receiver's SubframeReception back; the system level (hil/system.py) passes the same
-objects through the PHY abstraction instead. Traffic comes from the platoon application (node.app,
+objects through the PHY abstraction instead. Traffic comes from the platoon application (node.app; or
+the UAV formation's, node.formation, in the kinematic world: same contract, its own frame kinds;
 scheduled by the Mode 4 MAC, node.mac, through node.outbox) when the vehicle has one, else from the
 periodic generator (node.traffic: its own subchannel, or through the MAC with traffic.scheduler = "mac").
 """
@@ -17,6 +18,7 @@ import numpy as np
 from node.app import VehicleApp, split_frames
 from node.config import NodeConfig
 from node.eventlog import cbr_row, presence_row, rsrp_texts, rsrp_to_dbm
+from node.formation import FormationApp, FormationConfig
 from node.mac import SpsMac, sensing_report
 from node.outbox import Outbox
 from node.traffic import HEADER_BYTES, Packet, PeriodicTraffic, parse_payload, payload_header
@@ -69,7 +71,10 @@ class VehicleStack:
             self.mac = SpsMac(config.mac, self.pool.n_subchannels, config.seed * 65536 + config.node_id,
                               buffers, row)
         if config.app is not None:
-            self.app = VehicleApp(config.app, config.node_id, config.seed)
+            # The UAV formation (node.formation, kinematic world) or the platoon (node.app): same contract.
+            formation = isinstance(config.app, FormationConfig)
+            self.app = (FormationApp if formation else VehicleApp)(config.app, config.node_id, config.seed)
+            self._split_frames = FormationApp.split_frames if formation else split_frames
             fmt = pssch.PsschFormat.from_mcs(config.traffic.mcs, self.pool.pssch_n_prb(config.mac.subchannels_per_tx),
                                              config.traffic.transmission_format)
             self.outbox = Outbox(fmt.tbs // 8 - HEADER_BYTES, config.processing_latency_ms,
@@ -195,7 +200,9 @@ class VehicleStack:
                    "rejected": app.rejected, "lost_statuses": app.lost_statuses,
                    "first_command_ms": app.first_command_ms,
                    "mac": dataclasses.asdict(self.mac.stats), "ms_completed": completed}
-        if not app.is_leader and app.config.mode == "predictive":
+        if isinstance(app, FormationApp):
+            summary.update(app.summary())
+        elif not app.is_leader and app.config.mode == "predictive":
             summary["source"] = {"calibrations_confirmed": app.source.confirmed, "switches": app.source.switches,
                                  "repairs": app.source.repairs}
         elif app.is_leader:
@@ -274,7 +281,7 @@ class VehicleStack:
         if origin is None:
             return
         try:
-            frames = split_frames(data[HEADER_BYTES:])
+            frames = self._split_frames(data[HEADER_BYTES:])
         except ValueError as error:
             print(f"vehicle {self.config.node_id}: dropped a malformed packet from vehicle {origin[0]}: {error}",
                   file=sys.stderr)
