@@ -231,6 +231,10 @@ def run_testbed(args) -> int:
               f"busy subframes {m['occupancy']['busy_subframe_fraction']:.3f}")
     if m.get("status"):
         print(status_table(m["status"]))
+    if m.get("formation"):
+        from hil.uav import formation_table
+
+        print(formation_table(m["formation"]))
     return outcome.exit_code
 
 
@@ -405,6 +409,9 @@ def main(argv: list[str] | None = None) -> int:
     from hil.plots_platoons import add_platoons_parser
 
     add_platoons_parser(sub)
+    from hil.uav import add_uav_parser
+
+    add_uav_parser(sub)
     from hil.aoi import add_aoi_parser
 
     add_aoi_parser(sub)

@@ -260,7 +260,14 @@ def write_results(scenario: Scenario, run_dir: Path, code: int, completed: int, 
     metrics = analysis.metrics
     metrics["complete"] = code == 0
     metrics["subframes_done"] = completed
-    status = compute_status_metrics(scenario, run_dir)
+    # The UAV formation (node.formation, kinematic world) has its own figures (hil.uav); the platoon's
+    # gap and d/v recovery figures do not apply to it.
+    formation = scenario.world.kind == "kinematics" and scenario.app.mode != "none"
+    status = None if formation else compute_status_metrics(scenario, run_dir)
+    if formation:
+        from hil.uav import compute_formation_metrics
+
+        metrics["formation"] = compute_formation_metrics(scenario, run_dir)
     if status is not None:
         metrics["status"] = status
         followers = status["platoons"][str(status["leader"])]["followers"]  # the first platoon's view
@@ -284,4 +291,8 @@ def write_results(scenario: Scenario, run_dir: Path, code: int, completed: int, 
     from hil.plots_platoons import platoons_for_run
 
     platoons_for_run(scenario, run_dir)  # the paper's Fig. "sumoRes", one column (app.platoons = "all")
+    if formation:
+        from hil.uav import uav_for_run
+
+        uav_for_run(scenario, run_dir)  # the paper's Fig. "UAV", the rows this run has
     return metrics
