@@ -5,7 +5,8 @@
   the triples are checked (a log that is not one raises FormationResultsError naming the file).
 - `compute_formation_metrics`: per follower and axis the OTA status packets per second (and
   calibrations, corrections), the leader's position recovery error |p - p_hat|, and the formation error
-  |p_n - p_L - o_n| (trajectory.csv, every 10 ms) from `SETTLED_FROM_MS` on; the paper's figure, the
+  |p_n - p_L - o_n| (trajectory.csv, every 10 ms) from `SETTLED_FROM_MS` on, over the followers the
+  leader commanded (those it never did are listed in `never_commanded`); the paper's figure, the
   prediction error per axis over 6000-6030 ms (mean |true - leader's estimate| of position over the
   followers and those ms), beside the paper's 0.005 / 0.003 / 0.002 m (x / y / z).
 - uav.png (`hil uav PREDICTIVE_RUN [BASELINE_RUN]`, and each formation run's own): 4 x 3 panels, rows
@@ -153,8 +154,12 @@ def compute_formation_metrics(scenario, run_dir: Path, window_ms: tuple[int, int
         followers[str(f)] = {"status_packets_per_s": sum(a["status_packets_per_s"] for a in per_axis.values()),
                              "all_messages_per_s": sum(app.get("sent", {}).values()) / seconds if seconds else math.nan,
                              "first_command_ms": app.get("first_command_ms"), "axes": per_axis}
+    # A follower the leader never commanded (never heard on every axis: e.g. two UAVs whose first
+    # semi-persistent selections coincide and that send too rarely for their counters to expire, README)
+    # stays where it started: named apart, its error not pooled with the formation's.
+    never = [int(f) for f, v in followers.items() if v["first_command_ms"] is None]
     errors = formation_errors(_trajectory(run_dir), formation, config.offsets_m)
-    settled = [e[k >= SETTLED_FROM_MS] for k, e in errors.values()]
+    settled = [e[k >= SETTLED_FROM_MS] for f, (k, e) in errors.items() if f not in never]
     settled = np.concatenate(settled) if settled else np.zeros((0, 3))
     rates = [f["status_packets_per_s"] for f in followers.values() if math.isfinite(f["status_packets_per_s"])]
     ours = {axis: float(np.concatenate(w).mean()) if w and np.concatenate(w).size else math.nan
@@ -164,6 +169,7 @@ def compute_formation_metrics(scenario, run_dir: Path, window_ms: tuple[int, int
         "status_packets_per_follower_per_s": float(np.mean(rates)) if rates else math.nan,
         "prediction_error_window_ms": list(window_ms),
         "prediction_error_6000_6030_m": ours, "paper_prediction_error_6000_6030_m": dict(PAPER_PREDICTION_ERROR_M),
+        "never_commanded": never,
         "formation_error_from_ms": SETTLED_FROM_MS,
         "formation_error_max_m": {a: float(np.abs(settled[:, i]).max()) if settled.size else math.nan
                                   for i, a in enumerate(AXES)},
@@ -172,15 +178,22 @@ def compute_formation_metrics(scenario, run_dir: Path, window_ms: tuple[int, int
     }
 
 
+def _num(value, decimals: int) -> str:
+    """A figure, or "n/a" (NaN, or null as metrics.json stores it: a window the run did not reach)."""
+    return "n/a" if value is None or not math.isfinite(value) else f"{value:.{decimals}f}"
+
+
 def formation_table(metrics: dict) -> str:
-    """The formation's figures, a few lines for `hil run`."""
+    """The formation's figures, a few lines for `hil run` and `hil uav`."""
     ours, paper = metrics["prediction_error_6000_6030_m"], metrics["paper_prediction_error_6000_6030_m"]
     lines = [f"{metrics['mode']}: status packets per follower per s (all axes) "
-             f"{metrics['status_packets_per_follower_per_s']:.2f}",
+             f"{_num(metrics['status_packets_per_follower_per_s'], 2)}",
              "prediction error 6000-6030 ms, mean |p - p_hat| (m): " + ", ".join(
-                 f"{a} {ours[a]:.4f} (paper {paper[a]:g})" for a in AXES),
+                 f"{a} {_num(ours[a], 4)} (paper {paper[a]:g})" for a in AXES),
              f"formation error from {metrics['formation_error_from_ms']} ms, max |p - p_L - o| (m): " + ", ".join(
-                 f"{a} {metrics['formation_error_max_m'][a]:.3f}" for a in AXES)]
+                 f"{a} {_num(metrics['formation_error_max_m'][a], 3)}" for a in AXES)
+             + (f"; never commanded (never heard on every axis): {metrics['never_commanded']}"
+                if metrics["never_commanded"] else "")]
     return "\n".join(lines)
 
 

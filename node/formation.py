@@ -41,6 +41,14 @@ Source holds as the leader's estimate, its belief; the leader: its Destination's
 that follower), `sent` the kinds that axis's Source produced in that ms. `read_formation_status` in
 hil.results reads it back and checks the triples.
 
+Joining (ours, the paper says nothing of it): the leader commands a follower once it has heard it on
+every axis, so a follower without a command has not been heard; until its first command it sends a
+correction on every axis every REJOIN_EVERY_MS (Source.repair). Without it, two UAVs whose first
+semi-persistent selections coincide (every UAV selects in the same ms at the start) and which then
+send only their calibrations and corrections (~2 per second: a UAV at rest never trips the threshold)
+keep colliding for their whole reselection counter (25-75 transmissions at RRI 10 ms, node.mac: 36.321
+counts transmissions, not time), i.e. for the whole run: measured, 2 of 9 followers never commanded.
+
 Simplifications (README, "Simplifications and deviations"): the leader's command frame echoes no
 status timestamps, so a lost status is not repaired at once (PredictiveConfig.repair_lost_status must
 be false; the periodic corrections re-align both ends); the formation controller runs on the leader's
@@ -68,6 +76,7 @@ AXES = ("x", "y", "z")
 STEP_S = 1e-3
 _FRAME = struct.Struct("<BH")
 _ACCEL3 = struct.Struct("<H3dI")
+REJOIN_EVERY_MS = 50  # a follower its leader has not commanded yet sends a correction per axis this often
 _KIND_NAMES = {1: "status", 2: "calibration", 3: "confirmation", 4: "correction"}  # by message type byte
 
 
@@ -247,6 +256,9 @@ class FormationApp:
             return out
         self._true = [(float(p[i]), float(v[i]), float(a[i])) for i in range(3)]
         out = []
+        if self.config.mode == "predictive" and self.first_command_ms is None and k and k % REJOIN_EVERY_MS == 0:
+            for source in self.sources:
+                source.repair()  # not yet heard on every axis: a correction on each in this step
         if self.config.mode == "predictive":
             per_axis = [source.step(k, self._true[i]) for i, source in enumerate(self.sources)]
         else:
