@@ -758,7 +758,7 @@ class Scenario:
                                                             self.world.accel_limits_mps2))
         except ValueError as error:  # "field: message" of the core: the scenario's key for it
             key = str(error).partition(":")[0]
-            where = {"accel_limits_mps2": "world.", "predictive.repair_lost_status": "", "position_gain": "formation.",
+            where = {"accel_limits_mps2": "world.", "position_gain": "formation.",
                      "velocity_gain": "formation.", "offsets_m": "formation."}
             raise ScenarioError(f"{where.get(key, 'app.')}{error}") from None
 

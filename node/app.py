@@ -86,6 +86,46 @@ class AppConfig:
                              f"{self.accel_limits_mps2!r}")
 
 
+class LostStatusWatch:
+    """A follower's side of the lost-status repair of one source (module docstring, "Lost status"):
+    its anchor, the last status or correction it produced, with the frame that carries it and the
+    subframe the radio put that frame on air in; the leader's echo of the last timestamp it received
+    then tells whether the anchor got through. The platoon application keeps one per follower, the UAV
+    formation one per axis (node.formation)."""
+
+    __slots__ = ("anchor",)
+
+    def __init__(self) -> None:
+        self.anchor: list | None = None  # [timestamp, frame, on-air subframe or None]
+
+    def produced(self, k: int, packets: list[bytes], frames: list[bytes]) -> None:
+        """The source's packets of ms k and the frames carrying them: a status or correction anchors."""
+        for p, f in zip(packets, frames):
+            if p[0] in (STATUS, CORRECTION):
+                self.anchor = [k, f, None]
+
+    def on_sent(self, k: int, frames) -> None:
+        anchor = self.anchor
+        if anchor is not None and anchor[2] is None and anchor[1] in frames:
+            anchor[2] = k
+
+    def lost(self, echo: int, made: int) -> bool:
+        """The leader's command of ms `made` echoes `echo`: True once it shows the anchor lost (the leader
+        hears RX_s in ms s + 1, so a command of ms s + 2 or later should echo it; an anchor never on
+        air counts from STALE_FRAME_MS + 2 after it); then the anchor is forgotten, as when it arrived."""
+        anchor = self.anchor
+        if anchor is None:
+            return False
+        t, _, on_air = anchor
+        if echo != NO_TIMESTAMP and echo >= t:
+            self.anchor = None  # the leader has it
+            return False
+        if made >= (on_air + 2 if on_air is not None else t + STALE_FRAME_MS + 2):
+            self.anchor = None
+            return True
+        return False
+
+
 def frame(kind: int, body: bytes) -> bytes:
     return _FRAME.pack(kind, len(body)) + body
 
@@ -161,7 +201,7 @@ class VehicleApp:
             self._baseline_rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(vehicle_id, 41)))
         self._true = None
         self._gap_m: float | None = None  # the last finite gap (held while there is no vehicle ahead)
-        self._anchor: list | None = None  # [timestamp, frame, on-air subframe or None] of the last status/correction
+        self._watch = LostStatusWatch()
         self.kinds_sent: list[str] = []  # what the follower's last step produced, for the status log
 
     def step(self, k: int, state) -> list[bytes]:
@@ -223,9 +263,7 @@ class VehicleApp:
         for kind in self.kinds_sent:
             self.sent[kind] += 1
         frames = [frame(PREDICTIVE, p) for p in packets]
-        for p, f in zip(packets, frames):
-            if p[0] in (STATUS, CORRECTION):
-                self._anchor = [k, f, None]
+        self._watch.produced(k, packets, frames)
         return frames
 
     def _control(self, k: int, state, me: int) -> list[bytes]:
@@ -247,9 +285,7 @@ class VehicleApp:
 
     def on_sent(self, k: int, frames) -> None:
         """The radio put these frames on air in subframe k (node.outbox: each frame goes once)."""
-        anchor = self._anchor
-        if anchor is not None and anchor[2] is None and anchor[1] in frames:
-            anchor[2] = k
+        self._watch.on_sent(k, frames)
 
     def on_frame(self, k: int, kind: int, body: bytes, sender: int) -> None:
         """A frame decoded in ms k (after step(k)), from vehicle `sender` (the transport block's header).
@@ -296,21 +332,7 @@ class VehicleApp:
         self.accel_mps2 = accel
         if self.first_command_ms is None:
             self.first_command_ms = k
-        self._check_echo(echo, made)
-
-    def _check_echo(self, echo: int, made: int) -> None:
-        """The leader's ACCEL of ms `made` echoes `echo`: repair the anchor if the leader should have it."""
-        anchor = self._anchor
-        cfg = self.config.predictive
-        if anchor is None or self.config.mode == "baseline" or not cfg.repair_lost_status:
-            return
-        t, _, on_air = anchor
-        if echo != NO_TIMESTAMP and echo >= t:
-            self._anchor = None  # the leader has it
-            return
-        due = on_air + 2 if on_air is not None else t + STALE_FRAME_MS + 2
-        if made >= due:
-            self._anchor = None
+        if self.config.mode != "baseline" and self.config.predictive.repair_lost_status and self._watch.lost(echo, made):
             self.lost_statuses += 1
             self.source.repair()
 

@@ -29,7 +29,9 @@ confirmations travel the same way, so each reaches the Source of its axis.
 
 Frames (node.app's `kind (uint8), length (uint16), body`; kinds 1 and 2 are node.app's platoon frames,
 kind 3 is reserved for another feature):
-    ACCEL3           4  follower id uint16, acceleration x, y, z float64, the ms the leader computed it uint32
+    ACCEL3           4  follower id uint16, acceleration x, y, z float64, per axis the last status
+                        timestamp received from it uint32 (0xFFFFFFFF if none), the ms the leader
+                        computed it uint32
     PREDICTIVE_AXIS  5  axis uint8, then a node.predictive.messages packet
 A follower takes frames only from its own leader (the transport block's sender field) and only
 commands within its limits on every axis; malformed frames raise ValueError naming the field.
@@ -49,9 +51,14 @@ send only their calibrations and corrections (~2 per second: a UAV at rest never
 keep colliding for their whole reselection counter (25-75 transmissions at RRI 10 ms, node.mac: 36.321
 counts transmissions, not time), i.e. for the whole run: measured, 2 of 9 followers never commanded.
 
-Simplifications (README, "Simplifications and deviations"): the leader's command frame echoes no
-status timestamps, so a lost status is not repaired at once (PredictiveConfig.repair_lost_status must
-be false; the periodic corrections re-align both ends); the formation controller runs on the leader's
+Lost status (PredictiveConfig.repair_lost_status, as node.app's platoon): the leader's command echoes,
+per axis, the last status timestamp it received from the follower, and a follower whose last status
+or correction on an axis the echo shows lost sends a correction on that axis at once (one
+node.app.LostStatusWatch per axis). Without it a lost status leaves the two ends apart until the next
+periodic correction, up to 1 s, and the leader steers on its wrong estimate (measured: a 1 m error in
+x, a 2.2 m excursion of the formation).
+
+Simplifications (README, "Simplifications and deviations"): the formation controller runs on the leader's
 true state (it senses its own coordinates, paper §5) and its acceleration over the last ms; a
 follower that has not been heard on every axis gets no command (it keeps its last, initially zero).
 
@@ -66,16 +73,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from node.app import frame
+from node.app import NO_TIMESTAMP, LostStatusWatch, frame
 from node.predictive import Destination, PredictiveConfig, Source, StatusPacket, decode, encode
-from node.predictive.messages import ConfirmationPacket
+from node.predictive.messages import ConfirmationPacket, CorrectionPacket
 
 ACCEL3, PREDICTIVE_AXIS = 4, 5
 FRAME_KINDS = (ACCEL3, PREDICTIVE_AXIS)
 AXES = ("x", "y", "z")
 STEP_S = 1e-3
 _FRAME = struct.Struct("<BH")
-_ACCEL3 = struct.Struct("<H3dI")
+_ACCEL3 = struct.Struct("<H3d3II")
 REJOIN_EVERY_MS = 50  # a follower its leader has not commanded yet sends a correction per axis this often
 _KIND_NAMES = {1: "status", 2: "calibration", 3: "confirmation", 4: "correction"}  # by message type byte
 
@@ -121,7 +128,7 @@ class FormationConfig:
     leader: int
     formation: tuple[int, ...]  # leader first, then the followers
     offsets_m: tuple[tuple[float, float, float], ...]  # one per follower: its desired position - the leader's
-    predictive: PredictiveConfig = field(default_factory=lambda: PredictiveConfig(repair_lost_status=False))
+    predictive: PredictiveConfig = field(default_factory=PredictiveConfig)
     baseline_interval_ms: int = 40
     control_every_ms: int = 10
     control: FormationControl = field(default_factory=FormationControl)
@@ -143,9 +150,6 @@ class FormationConfig:
             raise ValueError("baseline_interval_ms: must be in 1..1000")
         if not 1 <= self.control_every_ms <= 1000:
             raise ValueError("control_every_ms: must be in 1..1000")
-        if self.predictive.repair_lost_status:
-            raise ValueError("predictive.repair_lost_status: the formation's command frames echo no status "
-                             "timestamps, so it cannot tell a status was lost: must be false")
         c = self.control
         low, high = c.accel_limits_mps2
         if not (math.isfinite(low) and math.isfinite(high) and low < 0 < high and low == -high):
@@ -162,21 +166,23 @@ class FormationConfig:
         return self.offsets_m[self.formation.index(follower) - 1]
 
 
-def accel3_frame(follower: int, accel_mps2, made_ms: int) -> bytes:
-    """An ACCEL3 frame: the leader's 3-axis command to `follower`, computed in ms made_ms."""
-    return frame(ACCEL3, _ACCEL3.pack(follower, *accel_mps2, made_ms))
+def accel3_frame(follower: int, accel_mps2, made_ms: int, echo_ms=(NO_TIMESTAMP,) * 3) -> bytes:
+    """An ACCEL3 frame: the leader's 3-axis command to `follower`, computed in ms made_ms, echoing per
+    axis the last status timestamp received from it."""
+    return frame(ACCEL3, _ACCEL3.pack(follower, *accel_mps2, *echo_ms, made_ms))
 
 
-def decode_accel3(body: bytes) -> tuple[int, tuple[float, float, float], int]:
-    """(follower, (ax, ay, az) m/s^2, ms computed) of an ACCEL3 body; ValueError naming the field."""
+def decode_accel3(body: bytes) -> tuple[int, tuple[float, float, float], int, tuple[int, int, int]]:
+    """(follower, (ax, ay, az) m/s^2, ms computed, echoed timestamps per axis) of an ACCEL3 body;
+    ValueError naming the field."""
     if len(body) != _ACCEL3.size:
         raise ValueError(f"3-axis acceleration frame: field 'length' is {len(body)} bytes, it has {_ACCEL3.size}")
-    follower, ax, ay, az, made = _ACCEL3.unpack(body)
+    follower, ax, ay, az, ex, ey, ez, made = _ACCEL3.unpack(body)
     for name, value in zip(AXES, (ax, ay, az)):
         if not math.isfinite(value):
             raise ValueError(f"3-axis acceleration frame for vehicle {follower}: field 'accel_{name}' is not "
                              f"finite ({value!r})")
-    return follower, (ax, ay, az), made
+    return follower, (ax, ay, az), made, (ex, ey, ez)
 
 
 def axis_frame(axis: int, packet: bytes) -> bytes:
@@ -223,13 +229,15 @@ class FormationApp:
         self.sent = {"status": 0, "calibration": 0, "correction": 0, "confirmation": 0, "accel": 0}
         self.sent_by_axis = {a: {"status": 0, "calibration": 0, "correction": 0} for a in AXES}
         self.rejected = {"accel_not_from_leader": 0, "accel_out_of_limits": 0}
-        self.lost_statuses = 0  # never counted: no echoed timestamps (module docstring)
+        self.lost_statuses = 0  # statuses or corrections the leader's echo showed lost, each repaired
         self._previous_v: np.ndarray | None = None
         self._true: list | None = None  # per axis (p, v, a) of the last step
         self.kinds_sent: list[list[str]] = [[], [], []]
         if self.is_leader:
             self.destinations = [Destination(config.predictive) for _ in AXES]
+            self.last_timestamp = [{f: NO_TIMESTAMP for f in config.formation[1:]} for _ in AXES]
         else:
+            self._watches = [LostStatusWatch() for _ in AXES]
             # Three independent sensor-noise streams (one per axis), each its own seed tree.
             self.sources = [Source(config.predictive, vehicle_id, np.random.SeedSequence(seed, spawn_key=(vehicle_id, 50 + i)))
                             for i in range(len(AXES))]
@@ -278,7 +286,10 @@ class FormationApp:
             for kind in kinds:
                 self.sent[kind] += 1
                 self.sent_by_axis[AXES[i]][kind] += 1
-            out += [axis_frame(i, pk) for pk in packets]
+            frames = [axis_frame(i, pk) for pk in packets]
+            if self.config.mode == "predictive":
+                self._watches[i].produced(k, packets, frames)
+            out += frames
         return out
 
     def _control(self, k: int, p, v, a) -> list[bytes]:
@@ -290,12 +301,15 @@ class FormationApp:
                 continue  # not heard on every axis yet: it keeps its acceleration
             u = self.config.control.accel([e[0] for e in estimates], [e[1] for e in estimates], p, v, a,
                                           self.config.offset_of(follower))
-            frames.append(accel3_frame(follower, u, k))
+            frames.append(accel3_frame(follower, u, k, [t[follower] for t in self.last_timestamp]))
             self.sent["accel"] += 1
         return frames
 
     def on_sent(self, k: int, frames) -> None:
-        """The radio put these frames on air in subframe k (nothing to track: no lost-status repair)."""
+        """The radio put these frames on air in subframe k (the lost-status watches need it)."""
+        if not self.is_leader:
+            for watch in self._watches:
+                watch.on_sent(k, frames)
 
     def on_frame(self, k: int, kind: int, body: bytes, sender: int) -> None:
         """A frame decoded in ms k (after step(k)) from vehicle `sender`. ValueError names what was wrong
@@ -309,6 +323,10 @@ class FormationApp:
                     or sender != packet.vehicle):
                 return  # another leader's confirmation, another formation's or a relayed status
             self.destinations[axis].on_packet(k, data)
+            if isinstance(packet, (StatusPacket, CorrectionPacket)):
+                last = self.last_timestamp[axis]
+                if last[packet.vehicle] == NO_TIMESTAMP or packet.timestamp_ms > last[packet.vehicle]:
+                    last[packet.vehicle] = packet.timestamp_ms
             return
         if kind == PREDICTIVE_AXIS and sender == self.config.leader:
             if self.config.mode == "predictive":
@@ -317,7 +335,7 @@ class FormationApp:
             return
         if kind != ACCEL3:
             return
-        follower, accel, _made = decode_accel3(body)
+        follower, accel, made, echoes = decode_accel3(body)
         if follower != self.vehicle_id:
             return
         if sender != self.config.leader:
@@ -333,6 +351,11 @@ class FormationApp:
         self.accel_mps2 = accel
         if self.first_command_ms is None:
             self.first_command_ms = k
+        if self.config.mode == "predictive" and self.config.predictive.repair_lost_status:
+            for i, echo in enumerate(echoes):
+                if self._watches[i].lost(echo, made):
+                    self.lost_statuses += 1
+                    self.sources[i].repair()
 
     def log_rows(self, k: int) -> list[tuple]:
         """status-<id>.csv rows of ms k (node.stack.status_text), three per UAV in axis order x, y, z: a

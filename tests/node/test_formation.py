@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from hil.scenario import ScenarioError, load
+from node.app import NO_TIMESTAMP
 from node.formation import (ACCEL3, PREDICTIVE_AXIS, FormationApp, accel3_frame, axis_frame, decode_accel3,
                             decode_axis, split_frames)
 from node.predictive import ConfirmationPacket, encode
@@ -77,8 +78,8 @@ def test_predictive_sends_far_fewer_status_packets_than_the_baseline():
 
 
 def test_frames_round_trip_and_reject_what_is_malformed():
-    follower, accel, made = decode_accel3(split_frames(accel3_frame(7, (1.0, -2.0, 0.5), 30))[0][1])
-    assert (follower, accel, made) == (7, (1.0, -2.0, 0.5), 30)
+    assert decode_accel3(split_frames(accel3_frame(7, (1.0, -2.0, 0.5), 30, (12, NO_TIMESTAMP, 0)))[0][1]) == (
+        7, (1.0, -2.0, 0.5), 30, (12, NO_TIMESTAMP, 0))
     packet = encode(ConfirmationPacket(3, 1000))
     kind, body = split_frames(axis_frame(2, packet))[0]
     assert kind == PREDICTIVE_AXIS and decode_axis(body) == (2, packet)
@@ -109,7 +110,6 @@ def test_a_follower_rejects_commands_out_of_its_limits_or_not_from_its_leader():
     ("formation.axes=\"xy\"", "formation.axes: unknown key"),
     ("world.accel_limits_mps2=[-2.94, 4.0]", "world.accel_limits_mps2: a UAV's limits must be symmetric"),
     ("formation.velocity_gain=0.0", "formation.velocity_gain"),
-    ("predictive.repair_lost_status=true", "predictive.repair_lost_status"),
     ("app.platoons=\"all\"", "app.platoons"),
 ])
 def test_bad_formation_inputs_are_rejected_naming_the_key(override, key):
