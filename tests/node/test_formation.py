@@ -17,10 +17,10 @@ from sumo_bridge.kinematics import KinematicWorld
 SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "uav_formation.toml"
 
 
-def fly(duration_ms: int, *overrides: str):
+def fly(duration_ms: int, *overrides: str, drop=None):
     """(scenario, apps by id, formation errors (ms, follower, 3), status packets made per ms) of an
-    in-process run, frames handed over directly (no MAC, no loss, 1 ms latency), commands taken every
-    world.control_period_ms."""
+    in-process run, frames handed over directly (no MAC, no loss, 1 ms latency; drop(k, sender, kind,
+    body) True loses that frame for everyone), commands taken every world.control_period_ms."""
     scenario = load(SCENARIO, [f"run.duration_ms={duration_ms}", *overrides])
     configs = {v.id: scenario.node_config(v.id) for v in scenario.vehicles}
     apps = {i: FormationApp(c.app, i, c.seed) for i, c in configs.items()}
@@ -36,6 +36,8 @@ def fly(duration_ms: int, *overrides: str):
         made = {i: b"".join(app.step(k, state)) for i, app in apps.items()}
         for sender, data in in_flight.items():
             for kind, body in split_frames(data):
+                if drop is not None and drop(k, sender, kind, body):
+                    continue
                 for i, app in apps.items():
                     if i != sender:
                         app.on_frame(k, kind, body, sender)
@@ -116,3 +118,31 @@ def test_bad_formation_inputs_are_rejected_naming_the_key(override, key):
     with pytest.raises(ScenarioError) as error:
         load(SCENARIO, [override])
     assert key in str(error.value)
+
+
+def test_a_lost_status_is_repaired_on_its_axis():
+    """The leader's command echoes, per axis, the last status timestamp it has of the follower: the
+    first status of UAV 5 after 1.4 s (statuses are rare by then: the leader flies at constant
+    velocity) lost in transit shows in the next commands and UAV 5 sends a correction on that axis at
+    once, so the leader's estimate is its belief again (node.app.LostStatusWatch, as the platoon's);
+    the other axes send none."""
+    lost = []
+
+    def drop(k, sender, kind, body):
+        if sender == 5 and kind == PREDICTIVE_AXIS and k > 1400 and not lost:
+            axis, data = decode_axis(body)
+            if data[0] == 1:  # a status packet (message type 1)
+                lost.append((k, axis))
+                return True
+        return False
+
+    _, apps, _, _ = fly(1900, drop=drop)
+    assert lost, "UAV 5 sent no status to lose"
+    k, axis = lost[0]
+    follower, leader = apps[5], apps[1]
+    assert follower.lost_statuses == 1
+    corrections = {a: follower.sent_by_axis[a]["correction"] for a in ("x", "y", "z")}
+    others = [c for a, c in corrections.items() if a != "xyz"[axis]]
+    assert corrections["xyz"[axis]] == others[0] + 1 == others[1] + 1  # the periodic ones, plus the repair
+    for a in range(3):
+        assert leader.destinations[a].estimate(5, 1899) == pytest.approx(follower.sources[a].estimate(1899), abs=1e-9)
