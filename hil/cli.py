@@ -418,6 +418,9 @@ def main(argv: list[str] | None = None) -> int:
     from hil.smart import add_smart_parser
 
     add_smart_parser(sub)
+    from hil.thres import add_thres_parser
+
+    add_thres_parser(sub)
     _process_parser(sub)
     args = parser.parse_args(argv)
     return args.func(args)

@@ -70,6 +70,8 @@ def default_label(settings: RunSettings) -> str:
     predictive.repair_lost_status = false too (the paper's middle column): the label says which."""
     if settings.mode == "baseline":
         return f"status-unaware, every {settings.baseline_interval_ms} ms"
+    if settings.mode == "smart":
+        return "SMART (parallel communications, learned send decisions)"
     if not settings.corrections:
         return ("parallel communications, no periodic corrections (lost-status repairs on)" if settings.repair_lost_status
                 else "parallel communications, no corrections")
