@@ -915,7 +915,8 @@ def load(source: str | Path | dict, overrides: list[str] = ()) -> Scenario:
         if isinstance(smart, dict):  # SMART's policies: <file stem>.smart/ beside the scenario, or named relative to it
             where = smart.get("policy_dir") or path.with_suffix(".smart").name
             if isinstance(where, str) and not Path(where).is_absolute():
-                smart["policy_dir"] = str(path.parent / where)
+                # absolute: a run's scenario.json (in another directory) must load again and find them
+                smart["policy_dir"] = os.path.abspath(path.parent / where)
     for text in overrides:
         _set_path(document, *parse_override(text))
     fleet = document.get("fleet")

@@ -197,3 +197,16 @@ def test_a_smart_platoon_adapts_m_and_its_followers_follow(tmp_path, trained):
         app = json.loads((tmp_path / "run" / f"app-{follower}.json").read_text())
         assert app["mode"] == "smart" and app["smart_m"] == history[-1]["m"]
         assert app["sent"]["status"] > 0
+
+
+def test_a_smart_runs_scenario_json_loads_again_and_finds_the_shipped_policies(tmp_path):
+    """multi_platoon.toml's policies ship with it (scenarios/multi_platoon.smart); a run's resolved
+    scenario.json, in the run directory, names them by an absolute path and loads again."""
+    from hil.scenario import load
+
+    scenario = load("scenarios/multi_platoon.toml", ["app.mode=smart"])
+    assert scenario.smart.policy_dir.endswith("scenarios/multi_platoon.smart") and scenario.smart.policy_dir.startswith("/")
+    (tmp_path / "scenario.json").write_text(json.dumps(scenario.to_dict()))
+    assert load(json.loads((tmp_path / "scenario.json").read_text())) == scenario
+    bank = PolicyBank.load(scenario.smart.policy_dir, scenario.smart.grid)
+    assert [p.meta["steps"] for p in bank._policies] == [scenario.smart.training_steps] * len(scenario.smart.grid)
