@@ -77,26 +77,31 @@ def write_thres(smart_dir: Path, reference_dir: Path | None, out: Path):
         for count, s in reference.items():
             writer.writerow([count, "status-unaware", "", s["min_safe_distance_m_n"]] + [v for n in names for v in s[n]])
     counts = sorted({count for count, _ in table})
-    colour = {count: f"C{i}" for i, count in enumerate(counts)}
-    fig, axes = plt.subplots(2, 1, figsize=(7.5, 8), sharex=True)
-    for ax, name, label in ((axes[0], "min_safe_distance_m", "minimum safe distance (m)"),
-                            (axes[1], "status_packets_per_s", "status packets per follower per s")):
-        for (count, adaptive), points in table.items():
-            xs = [m for m, _ in points]
-            mean = [s[name][0] for _, s in points]
-            half = [0.0 if math.isnan(s[name][1]) else s[name][1] for _, s in points]
-            ax.errorbar(xs, mean, yerr=half, fmt="o-" if adaptive else "s--", capsize=3, color=colour[count],
-                        label=f"{'adaptive' if adaptive else 'fixed'} m ({count})")
-        for count, s in reference.items():
-            if count in colour:
-                ax.axhline(s[name][0], color=colour[count], ls=":", lw=1.2, label=f"status-unaware optimum ({count})")
-        ax.set_ylabel(label)
-        ax.grid(True, alpha=0.3)
-    axes[0].legend(fontsize=7, ncol=2)
+    fig, axes = plt.subplots(2, len(counts), figsize=(3.4 * len(counts) + 0.6, 6.4), sharex=True, squeeze=False)
+    for col, count in enumerate(counts):
+        ref = reference.get(count)
+        for row, (name, label) in enumerate((("min_safe_distance_m", "minimum safe distance (m)"),
+                                             ("status_packets_per_s", "status packets per follower per s"))):
+            ax = axes[row, col]
+            for adaptive, style, colour in ((True, "o-", "C0"), (False, "s--", "C1")):
+                points = table.get((count, adaptive), [])
+                mean = [s[name][0] for _, s in points]
+                half = [0.0 if math.isnan(s[name][1]) else s[name][1] for _, s in points]
+                ax.errorbar([m for m, _ in points], mean, yerr=half, fmt=style, capsize=3, color=colour,
+                            label="adaptive m" if adaptive else "fixed m")
+            if ref is not None and row == 0:
+                ax.axhline(ref[name][0], color="C3", ls=":", label="status-unaware optimum "
+                           f"({ref['status_packets_per_s'][0]:.0f} status packets/s)")
+            ax.set_ylim(bottom=0)
+            ax.grid(True, alpha=0.3)
+            if col == 0:
+                ax.set_ylabel(label)
+        axes[0, col].set_title(f"{count} platoon{'s' if count > 1 else ''} of 8", fontsize=9)
+        axes[1, col].set_xlabel("initial auxiliary cost m")
+    axes[0, 0].legend(fontsize=7)
     seeds = sorted({s["min_safe_distance_m_n"] for points in table.values() for _, s in points})
-    axes[0].set_title(f"SMART against the initial auxiliary cost; (N): N platoons; mean and 95 % CI over "
-                      f"{'/'.join(map(str, seeds))} seeds", fontsize=9)
-    axes[1].set_xlabel("initial auxiliary cost m")
+    fig.suptitle(f"SMART against the initial auxiliary cost: mean and 95 % CI over {'/'.join(map(str, seeds))} seeds",
+                 fontsize=10)
     fig.tight_layout()
     fig.savefig(out, dpi=120)
     plt.close(fig)

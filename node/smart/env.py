@@ -73,6 +73,11 @@ class SingleSourceEnv(gym.Env):
         cost = self._run(None)
         return self._observation(), {"cost": cost}
 
+    @property
+    def k(self) -> int:
+        """The ms the source is in (the next decision's)."""
+        return self._k
+
     def _true(self, k: int) -> np.ndarray:
         return self.trace[self._start + k]
 

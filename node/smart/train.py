@@ -66,12 +66,12 @@ def evaluate(policy: Policy, traces, predictive: PredictiveConfig | None = None,
     for episode in range(episodes):
         obs, info = env.reset(seed=seed + episode)
         error += info["cost"]
-        start_k = env._k
+        start_k = env.k
         done = False
         while not done:
             send = policy.action(obs.astype(np.float64)) > 0.0
             obs, _, _, done, info = env.step([1.0 if send else -1.0])
             error += info["cost"] - (policy.m if send else 0.0)
             sent += send
-        ms += env._k - start_k
+        ms += env.k - start_k
     return {"error_per_ms": error / ms, "status_per_s": sent / ms * 1000.0}

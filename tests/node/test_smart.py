@@ -28,11 +28,11 @@ def test_environment_hand_worked_transitions():
     checks = 10
     env = SingleSourceEnv([_trace(121, jump_at=15, jump=0.5)], m=3.0, config=QUIET, episode_checks=checks)
     obs, info = env.reset(seed=0)
-    assert env._k == 10 and info["cost"] == 0.0
+    assert env.k == 10 and info["cost"] == 0.0
     np.testing.assert_array_equal(obs, [0.0, 0.0, 0.0])
     # Silent at 10: the gap jumps 0.5 m at ms 15, so ms 15..19 each cost 0.5 (l1 over d, v): 2.5.
     obs, reward, terminated, truncated, info = env.step([-0.2])
-    assert env._k == 20 and info["cost"] == pytest.approx(2.5) and not info["sent"]
+    assert env.k == 20 and info["cost"] == pytest.approx(2.5) and not info["sent"]
     assert reward == pytest.approx(-2.5 / REWARD_SCALE)
     np.testing.assert_allclose(obs, [0.5 * OBSERVATION_SCALE[0], 0.0, 0.0])
     # Transmit at 20: the estimate is re-anchored on the true status, ms 20..29 cost nothing, plus m.
@@ -41,7 +41,7 @@ def test_environment_hand_worked_transitions():
     np.testing.assert_array_equal(obs, [0.0, 0.0, 0.0])
     assert env.source.sent["status"] == 1 and env.source.sent["correction"] == 1
     # The destination holds what the source believes it holds (the ideal link delivers in ms k + 1).
-    assert env.destination.estimate(1, env._k)[0] == pytest.approx(5.5)
+    assert env.destination.estimate(1, env.k)[0] == pytest.approx(5.5)
     for _ in range(checks - 3):
         assert not env.step([-1.0])[3]
     assert env.step([-1.0])[3]  # truncated after episode_checks decisions
@@ -210,3 +210,21 @@ def test_a_smart_runs_scenario_json_loads_again_and_finds_the_shipped_policies(t
     assert load(json.loads((tmp_path / "scenario.json").read_text())) == scenario
     bank = PolicyBank.load(scenario.smart.policy_dir, scenario.smart.grid)
     assert [p.meta["steps"] for p in bank._policies] == [scenario.smart.training_steps] * len(scenario.smart.grid)
+
+
+def test_hil_smart_train_on_a_finished_runs_traces(tmp_path, capsys):
+    """`hil smart train --traces RUN`: the followers' status logs of a finished run, one policy file per
+    m asked for, written when trained; a second call trains nothing; an m off the grid is refused."""
+    from hil.cli import main
+    from hil.scenario import load
+    from hil.system import run_system
+
+    base = ["fleet.count=1", "fleet.size=3", "run.duration_ms=6000", "run.plots=false"]
+    run_system(load("scenarios/multi_platoon.toml", base), tmp_path / "run")
+    sets = [a for o in [*base, f'smart.policy_dir="{tmp_path / "p"}"', "smart.episode_checks=100"] for a in ("--set", o)]
+    args = ["smart", "train", "scenarios/multi_platoon.toml", *sets, "--traces", str(tmp_path / "run"), "--steps", "200"]
+    assert main([*args, "--m", "4"]) == 0
+    assert "2 follower traces" in capsys.readouterr().out and policy_file(tmp_path / "p", 4.0).exists()
+    assert not policy_file(tmp_path / "p", 2.0).exists()
+    assert main([*args, "--m", "4"]) == 0 and "every policy of m = 4 is in" in capsys.readouterr().out
+    assert main([*args, "--m", "5"]) == 2 and "--m 5: not a point of the grid" in capsys.readouterr().err
