@@ -157,14 +157,18 @@ def decode_aux_cost(body: bytes) -> float:
     return m
 
 
-def split_frames(data: bytes) -> list[tuple[int, bytes]]:
-    """The (kind, body) frames of a transport block's application part; ValueError if malformed."""
+FRAME_KINDS = (PREDICTIVE, ACCEL, AUX_COST)
+
+
+def split_frames(data: bytes, kinds: tuple[int, ...] = FRAME_KINDS) -> list[tuple[int, bytes]]:
+    """The (kind, body) frames of a transport block's application part, each of one of `kinds` (the
+    platoon's; node.formation passes the UAV formation's); ValueError if malformed."""
     frames, i = [], 0
     while i + _FRAME.size <= len(data):
         kind, length = _FRAME.unpack_from(data, i)
         if kind == 0:  # zero padding up to the TBS
             break
-        if kind not in (PREDICTIVE, ACCEL, AUX_COST) or i + _FRAME.size + length > len(data):
+        if kind not in kinds or i + _FRAME.size + length > len(data):
             raise ValueError(f"frame at byte {i}: field 'kind' {kind} or 'length' {length} is invalid")
         frames.append((kind, data[i + _FRAME.size:i + _FRAME.size + length]))
         i += _FRAME.size + length

@@ -74,6 +74,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from node.app import NO_TIMESTAMP, LostStatusWatch, frame
+from node.app import split_frames as app_split_frames
 from node.predictive import Destination, PredictiveConfig, Source, StatusPacket, decode, encode
 from node.predictive.messages import ConfirmationPacket, CorrectionPacket
 
@@ -81,7 +82,6 @@ ACCEL3, PREDICTIVE_AXIS = 4, 5
 FRAME_KINDS = (ACCEL3, PREDICTIVE_AXIS)
 AXES = ("x", "y", "z")
 STEP_S = 1e-3
-_FRAME = struct.Struct("<BH")
 _ACCEL3 = struct.Struct("<H3d3II")
 REJOIN_EVERY_MS = 50  # a follower its leader has not commanded yet sends a correction per axis this often
 _KIND_NAMES = {1: "status", 2: "calibration", 3: "confirmation", 4: "correction"}  # by message type byte
@@ -202,16 +202,7 @@ def decode_axis(body: bytes) -> tuple[int, bytes]:
 def split_frames(data: bytes) -> list[tuple[int, bytes]]:
     """The (kind, body) frames of a formation transport block's application part (node.app's framing,
     the formation's kinds); ValueError if malformed."""
-    frames, i = [], 0
-    while i + _FRAME.size <= len(data):
-        kind, length = _FRAME.unpack_from(data, i)
-        if kind == 0:  # zero padding up to the TBS
-            break
-        if kind not in FRAME_KINDS or i + _FRAME.size + length > len(data):
-            raise ValueError(f"frame at byte {i}: field 'kind' {kind} or 'length' {length} is invalid")
-        frames.append((kind, data[i + _FRAME.size:i + _FRAME.size + length]))
-        i += _FRAME.size + length
-    return frames
+    return app_split_frames(data, FRAME_KINDS)
 
 
 class FormationApp:
