@@ -59,14 +59,17 @@ def test_bler_is_one_below_and_zero_far_above_and_monotone():
 
 def test_lookup_is_numpy_interp_to_the_bit_on_every_shipped_curve():
     # bler_at's own binary search stands for np.interp (numba's allocates per call): numpy's result,
-    # bit for bit, at random SINRs, at every level and just below each.
+    # bit for bit, at random SINRs, at every level and just below each. The power of ten is taken per
+    # element, as bler_at takes it (libm's pow): numpy's vectorised power may use SIMD code (AVX-512 on
+    # some hosts) that differs from it in the last bit.
     tables, rng = default_tables(), np.random.default_rng(5)
     curves = [tables.pscch_levels()] + [tables.pssch_levels(m, p, f) for m, f in HOLDOUT_FORMATS + [(0, 0), (5, 0)]
                                         for p in (4, 18, 48)]
     for levels in curves:
         x = np.concatenate([rng.uniform(levels[0], levels[-1], 3000), levels[1:], np.nextafter(levels[1:], -np.inf)])
         x = x[(x > levels[0]) & (x <= levels[-1])]
-        assert np.array_equal(bler_from_levels(levels, x), 10.0 ** np.interp(x, levels, LOG_BLER_LEVELS))
+        expected = np.array([10.0 ** v for v in np.interp(x, levels, LOG_BLER_LEVELS).tolist()])
+        assert np.array_equal(bler_from_levels(levels, x), expected)
 
 
 def test_vectorised_lookup_equals_one_call_per_reception():
