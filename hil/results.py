@@ -939,17 +939,23 @@ def recovery(leader_rows: dict, follower_rows: dict, follower: int) -> tuple[np.
     return matched, leader_rows["d_hat_m"][theirs][at], leader_rows["v_hat_mps"][theirs][at]
 
 
-def sent_kinds(path: Path) -> dict[str, np.ndarray]:
-    """kind -> the ms a follower's status log says its source produced a message of that kind (the
-    last column, `sent`: the kinds, ';'-separated, empty in most rows). A cut-off last line is dropped."""
+def sent_lines(path: Path):
+    """(row number from 0, ms, kind) of every message kind a status log's last column, `sent`, names (the
+    kinds, ';'-separated, empty in most rows), in order. A cut-off last line is dropped."""
     text = path.read_text()
     if text and not text.endswith("\n"):  # a last line cut off mid-write (a killed process)
         text = text[:text.rfind("\n") + 1]
-    found = defaultdict(list)
-    for line in text.splitlines()[1:]:
+    for row, line in enumerate(text.splitlines()[1:]):
         if not line.endswith(","):
             for kind in line.rpartition(",")[2].split(";"):
-                found[kind].append(int(line.partition(",")[0]))
+                yield row, int(line.partition(",")[0]), kind
+
+
+def sent_kinds(path: Path) -> dict[str, np.ndarray]:
+    """kind -> the ms a follower's status log says its source produced a message of that kind."""
+    found = defaultdict(list)
+    for _, k, kind in sent_lines(path):
+        found[kind].append(k)
     return {kind: np.array(ks, np.int64) for kind, ks in found.items()}
 
 

@@ -68,15 +68,13 @@ def read_formation_status(path: Path) -> dict[str, dict[str, np.ndarray]]:
 
 def sent_by_axis(path: Path) -> dict[str, dict[str, np.ndarray]]:
     """axis -> kind -> the ms a follower's formation status log says that axis's source produced a
-    message of that kind (its `sent` column; a follower's log holds only its own rows)."""
-    text = path.read_text()
-    if text and not text.endswith("\n"):
-        text = text[:text.rfind("\n") + 1]
+    message of that kind (its `sent` column, hil.results.sent_lines; a follower's log holds only its own
+    rows, x, y, z in turn)."""
+    from hil.results import sent_lines
+
     found = {axis: {kind: [] for kind, _, _ in PRODUCED_KINDS} for axis in AXES}
-    for i, line in enumerate(text.splitlines()[1:]):
-        if not line.endswith(","):
-            for kind in line.rpartition(",")[2].split(";"):
-                found[AXES[i % 3]].setdefault(kind, []).append(int(line.partition(",")[0]))
+    for row, k, kind in sent_lines(path):
+        found[AXES[row % 3]].setdefault(kind, []).append(k)
     return {axis: {kind: np.array(ms, np.int64) for kind, ms in kinds.items()} for axis, kinds in found.items()}
 
 
