@@ -22,7 +22,8 @@ packet, the MAC's next reserved subframe; the calls in between would change noth
 hearing is done at once: the subframe's sensing goes into one SensingBuffers array that their MACs
 read (node.mac.record_sensing, the code SpsMac.observe runs), the CBR is their MAC's own, their log
 rows are the ones VehicleStack.hear writes, formatted many at a time, and an application vehicle takes
-the blocks it decoded (VehicleStack.deliver_block, as hear does).
+the blocks it decoded and hears of its CRC failures (VehicleStack.deliver_block, crc_failure, as hear
+does).
 `batched=False` sends every vehicle through its stack every ms; a test checks both give the same files.
 
 The run directory is the testbed's: scenario.json, vehicle-<id>.csv, status-<id>.csv and app-<id>.json,
@@ -149,7 +150,7 @@ class SystemLevel:
                                        scenario.radio.inband_emission, scenario.radio.tx_power_dbm)
         # Vehicles scheduled together (no application: batch) or each every ms (single). Batched, every
         # vehicle is heard together (sensing, CBR and log rows at once); an application vehicle then
-        # takes its decoded blocks itself (VehicleStack.deliver_block).
+        # takes its decoded blocks and CRC failures itself (VehicleStack.deliver_block, crc_failure).
         self.batch = np.array([i for i, s in enumerate(self.stacks) if batched and s.app is None], np.int64)
         self.single = [i for i, s in enumerate(self.stacks) if not (batched and s.app is None)]
         self.hear_together = batched
@@ -159,9 +160,6 @@ class SystemLevel:
         self._has_mac = np.zeros(len(self.ids), bool)
         self._has_mac[self.hearing_mac] = True
         self._everyone_has_mac = self.hearing_mac.size == len(self.ids)
-        # SMART's supervision nodes (node.smart): heard together, they are told their CRC failures here
-        self._supervising = {i for i in self.single if self.stacks[i].app is not None
-                             and self.stacks[i].app.supervisor is not None} if batched else set()
         self._cbr_threshold_mw = np.array([self.stacks[i].mac.cbr_threshold_mw for i in self.hearing_mac])
         self._velocities = np.array([v.velocity_mps for v in scenario.vehicles], float)
         self.completed = 0
@@ -241,11 +239,14 @@ class SystemLevel:
                     self._build_all(k + 1, following, np.concatenate([np.array(self.single, np.int64), due]))
                 deliver_k = k + 1 if k < last else k
                 deliveries = outcome.deliveries() if self.hear_together and self.single else None
+                failures = outcome.crc_failures() if self.hear_together and self.single else None
                 for i in self.single:
                     stack = self.stacks[i]
                     if self.hear_together:  # heard with the others below; its frames now, as hear() would
                         for block in deliveries.get(i, ()):
                             stack.deliver_block(deliver_k, block)
+                        for _ in range(failures.get(i, 0)):
+                            stack.crc_failure(k)
                     else:
                         for row in stack.hear(k, outcome.reception(i), deliver_k):
                             self.logs.add(i, log_line(row))
@@ -255,10 +256,6 @@ class SystemLevel:
                         commands[self.ids[i]] = stack.command(following)
                 if self.hear_together:
                     self._hear_batch(k, outcome, sent)
-                    if self._supervising:
-                        for i in outcome.receivers[outcome.rx[~outcome.crc_ok]].tolist():
-                            if i in self._supervising:
-                                self.stacks[i].app.on_crc_failure(k)
                 if self.batch.size and world is not None and k + 1 < last and (k + 1) % period == 0:
                     commands.update({self.ids[i]: self.stacks[i].command(following) for i in self.batch})
                 state = following

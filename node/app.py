@@ -30,8 +30,8 @@ PREDICTIVE (a node.predictive.messages packet), ACCEL (follower id uint16, accel
 the last status timestamp received from it uint32, 0xFFFFFFFF if none, the ms the leader computed it
 uint32) or AUX_COST (SMART's m, float64, for every follower of the sending leader). A follower takes
 frames only from its own leader (the transport block's sender field: an integrity check against
-other platoons and stray senders, not authentication), and only accelerations within its limits; `decode_accel` rejects a malformed body with a ValueError naming the field. A pure
-functional core: no sockets; `step` once per ms, `on_sent` for what went on air, then `on_frame` for
+other platoons and stray senders, not authentication), and only accelerations within its limits;
+`decode_accel` rejects a malformed body with a ValueError naming the field. A pure functional core: no sockets; `step` once per ms, `on_sent` for what went on air, then `on_frame` for
 what was decoded, then `log_rows`.
 """
 from __future__ import annotations
@@ -177,6 +177,8 @@ def split_frames(data: bytes, kinds: tuple[int, ...] = FRAME_KINDS) -> list[tupl
 
 class VehicleApp:
     """Leader or follower logic of one vehicle; `role` follows from AppConfig.leader."""
+
+    split_frames = staticmethod(split_frames)  # a transport block's frames, of the platoon's kinds
 
     def __init__(self, config: AppConfig, vehicle_id: int, seed: int):
         self.config = config

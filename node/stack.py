@@ -15,7 +15,7 @@ import sys
 
 import numpy as np
 
-from node.app import VehicleApp, split_frames
+from node.app import VehicleApp
 from node.config import NodeConfig
 from node.eventlog import cbr_row, presence_row, rsrp_texts, rsrp_to_dbm
 from node.formation import FormationApp, FormationConfig
@@ -74,7 +74,6 @@ class VehicleStack:
             # The UAV formation (node.formation, kinematic world) or the platoon (node.app): same contract.
             formation = isinstance(config.app, FormationConfig)
             self.app = (FormationApp if formation else VehicleApp)(config.app, config.node_id, config.seed)
-            self._split_frames = FormationApp.split_frames if formation else split_frames
             fmt = pssch.PsschFormat.from_mcs(config.traffic.mcs, self.pool.pssch_n_prb(config.mac.subchannels_per_tx),
                                              config.traffic.transmission_format)
             self.outbox = Outbox(fmt.tbs // 8 - HEADER_BYTES, config.processing_latency_ms,
@@ -233,8 +232,7 @@ class VehicleStack:
         for d in reception.decoded:
             rsrp_text = rsrp_texts([rsrp_to_dbm(d.pssch_rsrp)])[0]
             if d.transport_block is None:
-                if self.app is not None:
-                    self.app.on_crc_failure(subframe)
+                self.crc_failure(subframe)
                 rows.append(dict(subframe=subframe, event="pssch_crc_fail", peer="", seq="", subchannel=d.subchannel,
                                  created_subframe="", rsrp_dbm=rsrp_text))
                 continue
@@ -245,6 +243,12 @@ class VehicleStack:
             rows.append(dict(subframe=subframe, event="rx", peer=sender, seq=seq, subchannel=d.subchannel,
                              created_subframe=created, rsrp_dbm=rsrp_text, n_subchannels=d.n_subchannels))
         return rows
+
+    def crc_failure(self, k: int) -> None:
+        """An SCI decoded in ms k whose PSSCH failed its CRC: the application hears of it (SMART's
+        supervision node counts it as a collision, node.smart.supervision)."""
+        if self.app is not None:
+            self.app.on_crc_failure(k)
 
     def set_present(self, k: int, present: bool) -> dict | None:
         """Whether the vehicle is on the road in subframe k (the world's `present`, told in increasing k
@@ -288,7 +292,7 @@ class VehicleStack:
         if origin is None:
             return
         try:
-            frames = self._split_frames(data[HEADER_BYTES:])
+            frames = self.app.split_frames(data[HEADER_BYTES:])
         except ValueError as error:
             print(f"vehicle {self.config.node_id}: dropped a malformed packet from vehicle {origin[0]}: {error}",
                   file=sys.stderr)

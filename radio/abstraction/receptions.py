@@ -612,6 +612,12 @@ class SubframeOutcome:
             out.setdefault(node, []).append(block)
         return out
 
+    def crc_failures(self) -> dict[int, int]:
+        """{node index: how many SCIs it decoded whose PSSCH failed its CRC} for every node with one (the
+        `pssch_crc_fail` rows a vehicle stack writes of a SubframeReception)."""
+        nodes, counts = np.unique(self.receivers[self.rx[~self.crc_ok]], return_counts=True)
+        return dict(zip(nodes.tolist(), counts.tolist()))
+
     def reception(self, node_index: int) -> SubframeReception | None:
         """What one node received (None: it transmitted, half duplex), as the IQ receiver reports it."""
         c = int(np.searchsorted(self.receivers, node_index))

@@ -173,7 +173,7 @@ def test_aux_cost_frames():
 
 
 def test_a_smart_platoon_adapts_m_and_its_followers_follow(tmp_path, trained):
-    """A system-level run of one platoon of 3 in app.mode = "smart": the leader's supervision node
+    """A system-level run of one platoon of 8 in app.mode = "smart": the leader's supervision node
     evaluates every interval and its followers end on the leader's m (it rides in the ACCEL packets)."""
     from hil.scenario import load
     from hil.system import run_system
@@ -183,20 +183,27 @@ def test_a_smart_platoon_adapts_m_and_its_followers_follow(tmp_path, trained):
         p.save(policy_file(tmp_path / "policies", m))
     # The grid 0.5:199.5:200 is the two trained points.
     scenario = load("scenarios/multi_platoon.toml", [
-        "fleet.count=1", "fleet.size=3", "run.duration_ms=6000", "run.plots=false", "app.mode=smart",
+        "fleet.count=1", "fleet.size=8", "run.duration_ms=4000", "run.plots=false", "app.mode=smart",
         "smart.m_min=0.5", "smart.m_max=200", "smart.m_step=199.5", "smart.eval_interval_ms=500",
         "smart.cost_delta_m=0.0", f'smart.policy_dir="{tmp_path / "policies"}"'])
     outcome = run_system(scenario, tmp_path / "run")
     assert outcome.exit_code == 0
     leader = json.loads((tmp_path / "run" / "app-1.json").read_text())
     history = leader["supervision"]
-    assert [h["ms"] for h in history] == list(range(500, 6000, 500))
+    assert [h["ms"] for h in history] == list(range(500, 4000, 500))
     assert all(h["m"] in (0.5, 200.0) for h in history)
     assert len({h["m"] for h in history}) == 2  # with delta = 0 every interval moves m
-    for follower in (2, 3):
+    for follower in range(2, 9):
         app = json.loads((tmp_path / "run" / f"app-{follower}.json").read_text())
         assert app["mode"] == "smart" and app["smart_m"] == history[-1]["m"]
         assert app["sent"]["status"] > 0
+    # Every vehicle through its own stack every ms (VehicleStack.hear, the vehicle processes' path):
+    # the same intervals, the same collisions seen (its CRC failures, which the leader's log shows) and
+    # the same m.
+    run_system(scenario, tmp_path / "single", batched=False)
+    assert json.loads((tmp_path / "single" / "app-1.json").read_text())["supervision"] == history
+    crc_failures = (tmp_path / "run" / "vehicle-1.csv").read_text().count(",pssch_crc_fail,")
+    assert crc_failures > 0 and sum(h["collisions"] for h in history) >= crc_failures
 
 
 def test_a_smart_runs_scenario_json_loads_again_and_finds_the_shipped_policies(tmp_path):
