@@ -188,7 +188,7 @@ class VehicleApp:
         self.accel_mps2: float | None = None  # the follower's last commanded acceleration
         self.first_command_ms: int | None = None  # the ms the follower first heard its leader's command
         self.sent = {"status": 0, "calibration": 0, "correction": 0, "confirmation": 0, "accel": 0}
-        self.rejected = {"accel_not_from_leader": 0, "accel_out_of_limits": 0}
+        self.rejected = {"accel_not_from_leader": 0, "accel_out_of_limits": 0, "aux_cost_invalid": 0}
         self.lost_statuses = 0  # anchors the leader's echo showed lost (each repaired by a correction)
         smart = config.mode == "smart"
         self.supervisor = self.policies = self._decide = None
@@ -324,7 +324,11 @@ class VehicleApp:
             return
         if kind == AUX_COST:
             if self.policies is not None:
-                self.m = decode_aux_cost(body)
+                try:
+                    self.m = decode_aux_cost(body)
+                except ValueError:
+                    self.rejected["aux_cost_invalid"] += 1
+                    raise
                 self._decide = self.policies.at(self.m).decide
             return
         follower, accel, echo, made = decode_accel(body)

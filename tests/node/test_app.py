@@ -99,7 +99,7 @@ def test_a_follower_obeys_only_its_own_leader_within_its_limits():
     follower.on_frame(0, ACCEL, accel_body(3, 2.0), 1)  # the leader's command to another follower
     follower.on_frame(0, ACCEL, accel_body(3, 2.0), 3)  # another vehicle's frame for someone else: not ours
     assert follower.accel_mps2 == 1.5
-    assert follower.rejected == {"accel_not_from_leader": 1, "accel_out_of_limits": 2}
+    assert follower.rejected == {"accel_not_from_leader": 1, "accel_out_of_limits": 2, "aux_cost_invalid": 0}
     follower.on_frame(0, ACCEL, accel_body(2, 4.0), 1)  # the limit itself is a valid command
     assert follower.accel_mps2 == 4.0
 

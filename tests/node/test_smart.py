@@ -235,3 +235,25 @@ def test_hil_smart_train_on_a_finished_runs_traces(tmp_path, capsys):
     assert not policy_file(tmp_path / "p", 2.0).exists()
     assert main([*args, "--m", "4"]) == 0 and "every policy of m = 4 is in" in capsys.readouterr().out
     assert main([*args, "--m", "5"]) == 2 and "--m 5: not a point of the grid" in capsys.readouterr().err
+
+
+def test_a_follower_takes_m_only_from_its_leader_and_counts_a_malformed_one(tmp_path, trained):
+    """An AUX_COST frame from another vehicle changes nothing; a malformed one from the leader is an
+    error naming the field, counted, and m stays; a valid one switches the policy."""
+    from node.app import AUX_COST, _AUX_COST, AppConfig, VehicleApp
+    from node.control import Cacc
+
+    _, policies, _ = trained
+    for m, p in policies.items():
+        p.save(policy_file(tmp_path, m))
+    smart = SmartConfig(m_min=0.5, m_max=200, m_step=199.5, policy_dir=str(tmp_path))
+    app = VehicleApp(AppConfig("smart", 1, (1, 2), cacc=Cacc(5.0, (-2.94, 4.0)), smart=smart), 2, 7)
+    assert app.m == 200.0
+    app.on_frame(0, AUX_COST, _AUX_COST.pack(0.5), 9)  # not its leader
+    assert app.m == 200.0
+    for body, field_name in ((b"\x00" * 3, "'length'"), (_AUX_COST.pack(-1.0), "'m'"), (_AUX_COST.pack(float("inf")), "'m'")):
+        with pytest.raises(ValueError, match=field_name):
+            app.on_frame(0, AUX_COST, body, 1)
+    assert app.m == 200.0 and app.rejected["aux_cost_invalid"] == 3
+    app.on_frame(0, AUX_COST, _AUX_COST.pack(3.0), 1)
+    assert app.m == 3.0 and app._decide.__self__.m == 0.5  # the policy of the grid point nearest 3
