@@ -83,13 +83,20 @@ def train_command(args) -> int:
         return 2
     print(f"{len(traces)} follower traces, {sum(len(t) for t in traces) / 1000:.0f} s of statuses; "
           f"training {len(todo)} policies into {where}")
-    for m in todo:
-        started = time.monotonic()
-        policy = train_policy(traces, m, smart, scenario.predictive, args.steps)
-        path = policy.save(policy_file(where, m))
-        figures = evaluate(policy, traces, scenario.predictive, smart.episode_checks)
-        print(f"m = {m:g}: {time.monotonic() - started:.0f} s, {figures['status_per_s']:.1f} status packets/s, "
-              f"error {figures['error_per_ms']:.4f} per ms (ideal link) -> {path}", flush=True)
+    done = []
+    try:
+        for m in todo:
+            started = time.monotonic()
+            policy = train_policy(traces, m, smart, scenario.predictive, args.steps)
+            path = policy.save(policy_file(where, m))  # whole or not at all (Policy.save renames)
+            done.append(m)
+            figures = evaluate(policy, traces, scenario.predictive, smart.episode_checks)
+            print(f"m = {m:g}: {time.monotonic() - started:.0f} s, {figures['status_per_s']:.1f} status packets/s, "
+                  f"error {figures['error_per_ms']:.4f} per ms (ideal link) -> {path}", flush=True)
+    except KeyboardInterrupt:
+        print(f"hil smart train: interrupted; the policies of m = {', '.join(f'{m:g}' for m in done) or 'none'} "
+              f"are in {where}, the next call trains the rest", file=sys.stderr)
+        return 130
     return 0
 
 

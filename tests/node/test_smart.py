@@ -257,3 +257,38 @@ def test_a_follower_takes_m_only_from_its_leader_and_counts_a_malformed_one(tmp_
     assert app.m == 200.0 and app.rejected["aux_cost_invalid"] == 3
     app.on_frame(0, AUX_COST, _AUX_COST.pack(3.0), 1)
     assert app.m == 3.0 and app._decide.__self__.m == 0.5  # the policy of the grid point nearest 3
+
+
+def test_hil_smart_train_refuses_a_run_without_traces_and_keeps_what_an_interrupt_finished(tmp_path, capsys,
+                                                                                           monkeypatch):
+    """--traces naming a directory with no status logs is an error naming it; a training interrupted
+    (Ctrl-C) after its first policy keeps that file, says so and exits 130; a half-written file of a
+    killed training (Policy.save's temporary) is not taken for a policy."""
+    import node.smart.train as train
+    from hil.cli import main
+
+    (tmp_path / "empty").mkdir()
+    sets = ["--set", f'smart.policy_dir="{tmp_path / "p"}"', "--set", "smart.episode_checks=100"]
+    args = ["smart", "train", "scenarios/multi_platoon.toml", *sets, "--steps", "100"]
+    assert main([*args, "--traces", str(tmp_path / "empty")]) == 2
+    assert "no follower status logs" in capsys.readouterr().err
+    run = tmp_path / "run"
+    run.mkdir()
+    t = np.arange(3000) / 1000
+    (run / "status-2.csv").write_text("k,vehicle,d_m,v_mps,a_mps2,d_hat_m,v_hat_mps,sent\r\n" + "".join(
+        f"{k},2,{5 + 0.1 * np.sin(x):.6f},20.000000,0.000000,,,\r\n" for k, x in enumerate(t)))
+    real, calls = train.train_policy, []
+
+    def interrupted_after_one(*a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(train, "train_policy", interrupted_after_one)
+    assert main([*args, "--traces", str(run), "--m", "2", "--m", "4"]) == 130
+    assert "policies of m = 2 are in" in capsys.readouterr().err
+    assert policy_file(tmp_path / "p", 2.0).exists() and not policy_file(tmp_path / "p", 4.0).exists()
+    (tmp_path / "p" / "m-4.npz.tmp.npz").write_bytes(b"half")  # a killed save's leftover
+    with pytest.raises(FileNotFoundError, match="m-4.npz"):
+        PolicyBank.load(tmp_path / "p", [2.0, 4.0])
