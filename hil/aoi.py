@@ -44,7 +44,7 @@ class AoiError(Exception):
     """A sweep directory that cannot make the figure: the message names it and what is missing."""
 
 
-def _runs(sweep_dir: Path, mode: str) -> list[dict]:
+def finished_runs(sweep_dir: Path, mode: str) -> list[dict]:
     """The finished runs of a sweep directory (sweep.csv rows with status ok), checked to be of `mode`."""
     path = Path(sweep_dir) / "sweep.csv"
     try:
@@ -63,7 +63,7 @@ def _runs(sweep_dir: Path, mode: str) -> list[dict]:
     return rows
 
 
-def _stats(rows: list[dict]) -> dict:
+def run_stats(rows: list[dict]) -> dict:
     """{column: (mean, 95 % CI half width)} of the FIGURES over these runs (a run without one is left out)."""
     out = {}
     for name, of in FIGURES:
@@ -81,8 +81,8 @@ def _stats(rows: list[dict]) -> dict:
 
 
 def aoi_table(baseline_dir: Path, predictive_dir: Path | None = None) -> tuple[list[tuple[float, dict]], dict | None]:
-    """([(interval ms, _stats of its runs)] in increasing interval, parallel communications' _stats or None)."""
-    rows = _runs(baseline_dir, "baseline")
+    """([(interval ms, run_stats of its runs)] in increasing interval, parallel communications' run_stats or None)."""
+    rows = finished_runs(baseline_dir, "baseline")
     if INTERVAL not in rows[0]:
         raise AoiError(f"{Path(baseline_dir) / 'sweep.csv'}: not a sweep over {INTERVAL}")
     swept = list(rows[0])[:list(rows[0]).index("seed")]  # sweep.csv: the swept keys, then the seed
@@ -97,15 +97,15 @@ def aoi_table(baseline_dir: Path, predictive_dir: Path | None = None) -> tuple[l
         except ValueError:
             raise AoiError(f"{Path(baseline_dir) / 'sweep.csv'}: {INTERVAL} {r[INTERVAL]!r} is not a number") from None
         by_interval.setdefault(interval, []).append(r)
-    table = [(x, _stats(rs)) for x, rs in sorted(by_interval.items())]
+    table = [(x, run_stats(rs)) for x, rs in sorted(by_interval.items())]
     if predictive_dir is None:
         return table, None
-    predictive = _runs(predictive_dir, "predictive")
+    predictive = finished_runs(predictive_dir, "predictive")
     counts = ({r.get("vehicles") for r in rows}, {r.get("vehicles") for r in predictive})
     if counts[0] != counts[1]:
         raise AoiError(f"{Path(predictive_dir) / 'sweep.csv'}: runs of {sorted(counts[1])} vehicles, the baseline's "
                        f"of {sorted(counts[0])}: the figure compares the schemes at one density")
-    return table, _stats(predictive)
+    return table, run_stats(predictive)
 
 
 def optimum(table: list[tuple[float, dict]]) -> tuple[float, bool]:

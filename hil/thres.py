@@ -24,7 +24,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from hil.aoi import FIGURES, AoiError, _runs, _stats  # noqa: E402
+from hil.aoi import FIGURES, AoiError, finished_runs, run_stats  # noqa: E402
 
 INITIAL_M, ADAPTIVE, COUNT = "smart.initial_m", "smart.adaptive", "fleet.count"
 
@@ -37,10 +37,10 @@ def _number(path: Path, row: dict, key: str) -> float:
 
 
 def thres_table(smart_dir: Path, reference_dir: Path | None = None):
-    """({(platoons, adaptive): [(initial m, _stats)]}, {platoons: _stats of the reference}); AoiError
+    """({(platoons, adaptive): [(initial m, run_stats)]}, {platoons: run_stats of the reference}); AoiError
     naming the sweep and what it lacks."""
     path = Path(smart_dir) / "sweep.csv"
-    rows = _runs(smart_dir, "smart")
+    rows = finished_runs(smart_dir, "smart")
     for key in (INITIAL_M, ADAPTIVE):
         if key not in rows[0]:
             raise AoiError(f"{path}: not a sweep over {key} (the figure's x axis is {INITIAL_M}, its curves "
@@ -50,14 +50,14 @@ def thres_table(smart_dir: Path, reference_dir: Path | None = None):
         count = int(_number(path, r, COUNT)) if COUNT in r else 1
         adaptive = r[ADAPTIVE].strip().lower() == "true"
         groups.setdefault((count, adaptive), {}).setdefault(_number(path, r, INITIAL_M), []).append(r)
-    table = {key: [(m, _stats(rs)) for m, rs in sorted(by_m.items())] for key, by_m in sorted(groups.items())}
+    table = {key: [(m, run_stats(rs)) for m, rs in sorted(by_m.items())] for key, by_m in sorted(groups.items())}
     reference = {}
     if reference_dir is not None:
         ref_path = Path(reference_dir) / "sweep.csv"
         by_count: dict[int, list[dict]] = {}
-        for r in _runs(reference_dir, "baseline"):
+        for r in finished_runs(reference_dir, "baseline"):
             by_count.setdefault(int(_number(ref_path, r, COUNT)) if COUNT in r else 1, []).append(r)
-        reference = {count: _stats(rs) for count, rs in sorted(by_count.items())}
+        reference = {count: run_stats(rs) for count, rs in sorted(by_count.items())}
     return table, reference
 
 
