@@ -31,8 +31,9 @@ the last status timestamp received from it uint32, 0xFFFFFFFF if none, the ms th
 uint32) or AUX_COST (SMART's m, float64, for every follower of the sending leader). A follower takes
 frames only from its own leader (the transport block's sender field: an integrity check against
 other platoons and stray senders, not authentication), and only accelerations within its limits;
-`decode_accel` rejects a malformed body with a ValueError naming the field. A pure functional core: no sockets; `step` once per ms, `on_sent` for what went on air, then `on_frame` for
-what was decoded, then `log_rows`.
+`decode_accel` and `decode_aux_cost` reject a malformed body with a ValueError naming the field. A
+pure functional core: no sockets; `step` once per ms, `on_sent` for what went on air, then `on_frame`
+for what was decoded, then `log_rows`.
 """
 from __future__ import annotations
 
